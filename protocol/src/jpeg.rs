@@ -1,0 +1,1 @@
+//! JPEG stereo codec (being written)

@@ -1,0 +1,2 @@
+//! placeholder: being written
+pub mod jpeg;
