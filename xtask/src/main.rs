@@ -1,1 +1,283 @@
-fn main() {}
+//! `cargo xtask`: kubi's one entry point for preparing a machine and driving the workspace.
+//!
+//! `setup` fetches the pinned native libraries (ONNX Runtime and MuJoCo, taken from their
+//! PyPI wheels and checked against sha256 values pinned in `pins.rs`) into the git-ignored
+//! `.cache/kubi/`, installs Mesa's software Vulkan/EGL from Debian when missing, and builds
+//! the Python environment for `models/train`. `env` prints the matching environment for a
+//! shell; `test`, `demo` and `bench` run setup and then the usual cargo commands with that
+//! environment. Everything that needs the network happens in `setup`.
+//!
+//! What this crate must not do: pull in heavy or async dependencies (no tokio, no HTTP
+//! client; downloads go through `python3 -m pip download`, system packages through
+//! `apt-get`), download anything outside `setup`, accept a download whose sha256 differs
+//! from its pin, write outside the repository except through apt-get, or ask the user to
+//! export variables by hand for ordinary `cargo build/test/run` (`.cargo/config.toml`
+//! `[env]` sets them).
+
+mod env;
+mod pins;
+mod run;
+mod setup;
+mod sys;
+
+use std::process::{Command, ExitCode};
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+use crate::env::Layout;
+use crate::run::Timer;
+
+/// Cargo's parallelism on the project's 2-core machines.
+const JOBS: &str = "2";
+const TEST_THREADS: &str = "2";
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "cargo xtask",
+    about = "kubi's setup, test, demo and bench driver",
+    disable_version_flag = true
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Fetch pinned native libraries, install missing system packages, build the Python
+    /// environment. Idempotent; quick when everything is in place.
+    Setup {
+        /// Redo the wheel extraction and the pip install even when up to date.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Print `export` lines for a shell: eval "$(cargo xtask env)".
+    Env,
+    /// Setup, then cargo fmt --check, clippy -D warnings and cargo test --workspace.
+    Test {
+        /// Skip fmt and clippy.
+        #[arg(long)]
+        no_lint: bool,
+        /// Passed to `cargo test` (a `-p`/`--package` replaces `--workspace`); put test
+        /// binary arguments after a second `--`.
+        #[arg(last = true)]
+        args: Vec<String>,
+    },
+    /// Setup, then cargo run --release --bin kubi -- demo ARGS.
+    Demo {
+        /// Passed to `kubi demo`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
+    /// Setup (plus libturbojpeg), then cargo bench -p kubi-protocol --features bench-turbojpeg.
+    Bench {
+        /// Only run benchmarks whose name contains this (cargo bench's BENCHNAME).
+        name: Option<String>,
+        /// Passed to the bench binaries.
+        #[arg(last = true)]
+        args: Vec<String>,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match dispatch(cli.cmd) {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("xtask: error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn dispatch(cmd: Cmd) -> Result<ExitCode> {
+    let layout = Layout::from_build()?;
+    match cmd {
+        Cmd::Setup { force } => {
+            setup::setup(&layout, setup::Options { force })?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Env => {
+            pins::current()?;
+            print!("{}", layout.shell_exports());
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Test { no_lint, args } => test(&layout, no_lint, &args),
+        Cmd::Demo { args } => {
+            setup::setup(&layout, setup::Options::default())?;
+            let mut cmd = cargo(&layout, &["run", "--release", "--bin", "kubi"]);
+            cmd.arg("--").arg("demo").args(&args);
+            Ok(exit_code(run::status(&mut cmd)?))
+        }
+        Cmd::Bench { name, args } => {
+            setup::setup(&layout, setup::Options::default())?;
+            setup::ensure_turbojpeg(pins::current()?)?;
+            let mut cmd = cargo(
+                &layout,
+                &[
+                    "bench",
+                    "-p",
+                    "kubi-protocol",
+                    "--features",
+                    "bench-turbojpeg",
+                ],
+            );
+            cmd.args(name.as_slice());
+            if !args.is_empty() {
+                cmd.arg("--").args(&args);
+            }
+            Ok(exit_code(run::status(&mut cmd)?))
+        }
+    }
+}
+
+fn exit_code(success: bool) -> ExitCode {
+    if success {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    }
+}
+
+/// `cargo <args> --jobs 2` in the repository root with the project's environment.
+fn cargo(layout: &Layout, args: &[&str]) -> Command {
+    let mut cmd = run::cargo();
+    cmd.current_dir(&layout.root)
+        .args(args)
+        .args(["--jobs", JOBS]);
+    layout.apply(&mut cmd);
+    cmd
+}
+
+#[derive(Debug)]
+struct StepResult {
+    name: &'static str,
+    ok: bool,
+    secs: String,
+}
+
+fn test(layout: &Layout, no_lint: bool, extra: &[String]) -> Result<ExitCode> {
+    let mut results: Vec<StepResult> = Vec::new();
+    let mut step = |name: &'static str, f: &mut dyn FnMut() -> Result<bool>| -> bool {
+        println!("\n==> {name}");
+        let timer = Timer::start();
+        let ok = match f() {
+            Ok(ok) => ok,
+            Err(err) => {
+                eprintln!("xtask: error: {err:#}");
+                false
+            }
+        };
+        let secs = run::secs(timer.elapsed());
+        println!("<== {name}: {} in {secs}", if ok { "ok" } else { "FAILED" });
+        results.push(StepResult { name, ok, secs });
+        ok
+    };
+
+    // Nothing else can work without setup.
+    let setup_ok = step("setup", &mut || {
+        setup::setup(layout, setup::Options::default()).map(|()| true)
+    });
+    if setup_ok {
+        if !no_lint {
+            step("cargo fmt --check", &mut || {
+                let mut cmd = run::cargo();
+                cmd.current_dir(&layout.root)
+                    .args(["fmt", "--all", "--", "--check"]);
+                run::status(&mut cmd)
+            });
+            step("cargo clippy", &mut || {
+                let mut cmd = cargo(layout, &["clippy", "--workspace", "--all-targets"]);
+                cmd.args(["--", "-D", "warnings"]);
+                run::status(&mut cmd)
+            });
+        }
+        step("cargo test", &mut || {
+            let mut cmd = cargo(layout, &["test"]);
+            if !names_package(extra) {
+                cmd.arg("--workspace");
+            }
+            cmd.args(extra);
+            match std::env::var("RUST_TEST_THREADS") {
+                Ok(n) => println!("(RUST_TEST_THREADS={n}, from the caller)"),
+                Err(_) => {
+                    cmd.env("RUST_TEST_THREADS", TEST_THREADS);
+                    println!("(RUST_TEST_THREADS={TEST_THREADS})");
+                }
+            }
+            run::status(&mut cmd)
+        });
+    }
+
+    println!("\nxtask test summary:");
+    for r in &results {
+        println!(
+            "  {:<20} {:<6} {:>9}",
+            r.name,
+            if r.ok { "ok" } else { "FAILED" },
+            r.secs
+        );
+    }
+    let failed: Vec<&str> = results.iter().filter(|r| !r.ok).map(|r| r.name).collect();
+    if failed.is_empty() {
+        Ok(ExitCode::SUCCESS)
+    } else {
+        eprintln!("xtask: failed: {}", failed.join(", "));
+        Ok(ExitCode::FAILURE)
+    }
+}
+
+/// Whether cargo arguments (before a `--`) select packages themselves.
+fn names_package(args: &[String]) -> bool {
+    args.iter()
+        .take_while(|a| *a != "--")
+        .any(|a| a.starts_with("-p") || a.starts_with("--package"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn cli_is_well_formed() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn passthrough_args() {
+        let cli = Cli::try_parse_from(["xtask", "test", "--no-lint", "--", "-p", "kubi-protocol"])
+            .expect("parses");
+        match cli.cmd {
+            Cmd::Test { no_lint, args } => {
+                assert!(no_lint);
+                assert_eq!(args, ["-p", "kubi-protocol"]);
+            }
+            other => panic!("parsed as {other:?}"),
+        }
+        let cli = Cli::try_parse_from(["xtask", "demo", "--seconds", "3"]).expect("parses");
+        match cli.cmd {
+            Cmd::Demo { args } => assert_eq!(args, ["--seconds", "3"]),
+            other => panic!("parsed as {other:?}"),
+        }
+        let cli =
+            Cli::try_parse_from(["xtask", "bench", "decode", "--", "--quick"]).expect("parses");
+        match cli.cmd {
+            Cmd::Bench { name, args } => {
+                assert_eq!(name.as_deref(), Some("decode"));
+                assert_eq!(args, ["--quick"]);
+            }
+            other => panic!("parsed as {other:?}"),
+        }
+    }
+
+    #[test]
+    fn package_selection() {
+        let args = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        assert!(names_package(&args(&["-p", "kubi-protocol"])));
+        assert!(names_package(&args(&["--package=kubi-link"])));
+        assert!(!names_package(&args(&["codec", "--", "-p"])));
+        assert!(!names_package(&[]));
+    }
+}
