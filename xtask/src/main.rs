@@ -35,6 +35,7 @@ const TEST_THREADS: &str = "2";
 #[derive(Debug, Parser)]
 #[command(
     name = "cargo xtask",
+    bin_name = "cargo xtask",
     about = "kubi's setup, test, demo and bench driver",
     disable_version_flag = true
 )]
