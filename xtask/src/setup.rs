@@ -34,6 +34,8 @@ pub fn setup(layout: &Layout, opts: Options) -> Result<()> {
     env::check_cargo_config(layout)?;
 
     sys::ensure(&|| Ok(vec![sys::mesa(pins)])).context("Mesa software rendering")?;
+    // The camera stream's JPEG encoder is libjpeg-turbo (see protocol/src/jpeg.rs).
+    sys::ensure(&|| Ok(vec![sys::turbojpeg(pins)])).context("libturbojpeg for the JPEG encoder")?;
 
     for wheel in pins.wheels() {
         ensure_wheel(layout, wheel, opts.force)

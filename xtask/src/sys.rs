@@ -74,7 +74,7 @@ pub fn mesa(pins: &ArchPins) -> Requirement {
     }
 }
 
-/// libturbojpeg with its pkg-config file, for the JPEG comparison bench.
+/// libturbojpeg with its pkg-config file: the JPEG encoder of the camera stream links it.
 pub fn turbojpeg(pins: &ArchPins) -> Requirement {
     let mut missing = missing_files(&[
         PathBuf::from("/usr/include/turbojpeg.h"),
