@@ -6,5 +6,10 @@
 //!
 //! Must not: render the operator's view, or load ONNX models.
 //!
-//! Status: **not built yet** — the agent, the safety layer and the simulated robot arrive with
-//! the robot-side issue. This crate only reserves its place in the workspace.
+//! Status: [`kinematics`] (UR5 forward and closed-form inverse kinematics, joint limits,
+//! singularities) and [`scene`] (the desk scene as data: dimensions, mounts, rest pose, home, the
+//! 44 evaluation positions; `assets/kubi_desk.xml` is built from it) are in; the agent, the safety
+//! layer and the simulated robot arrive with the rest of the robot-side issue.
+
+pub mod kinematics;
+pub mod scene;
