@@ -26,7 +26,7 @@
 
   <visual>
     <global offwidth="1280" offheight="720"/>
-    <quality shadowsize="2048"/>
+    <quality shadowsize="2048" offsamples="0"/>
     <map znear="0.01" zfar="50"/>
     <headlight ambient="0.25 0.25 0.25" diffuse="0.35 0.35 0.35" specular="0.05 0.05 0.05"/>
   </visual>
@@ -37,7 +37,7 @@
     <texture name="sky" type="skybox" builtin="gradient" rgb1="0.72 0.76 0.80" rgb2="0.35 0.38 0.42" width="256" height="256"/>
     <texture name="floor" type="2d" builtin="checker" rgb1="0.52 0.50 0.47" rgb2="0.44 0.42 0.40" width="512" height="512"/>
     <texture name="cloth" type="2d" builtin="flat" mark="random" random="0.2" rgb1="0.16 0.46 0.20" markrgb="0.12 0.38 0.16" width="512" height="512"/>
-    <material name="floor" texture="floor" texrepeat="6 6" reflectance="0.05"/>
+    <material name="floor" texture="floor" texrepeat="6 6"/>
     <material name="cloth" texture="cloth" texrepeat="3 2" specular="0.05" shininess="0.1"/>
     <material name="wood" rgba="0.50 0.36 0.22 1"/>
     <material name="wall" rgba="0.80 0.78 0.74 1"/>
@@ -83,7 +83,7 @@
   </default>
 
   <worldbody>
-    <light name="key" pos="0.8 -0.4 2.6" dir="-0.1 0.15 -1" diffuse="0.65 0.65 0.62" specular="0.2 0.2 0.2" castshadow="true"/>
+    <light name="key" pos="0.8 -0.4 2.6" dir="-0.1 0.15 -1" diffuse="0.65 0.65 0.62" specular="0.2 0.2 0.2" castshadow="false"/>
     <light name="fill" pos="1.8 1.2 2.0" dir="-0.6 -0.45 -0.65" diffuse="0.30 0.30 0.32" specular="0 0 0" castshadow="false"/>
 
     <geom name="floor" class="env" type="plane" size="4 4 0.05" material="floor"/>

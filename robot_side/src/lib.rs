@@ -6,10 +6,19 @@
 //!
 //! Must not: render the operator's view, or load ONNX models.
 //!
-//! Status: [`kinematics`] (UR5 forward and closed-form inverse kinematics, joint limits,
-//! singularities) and [`scene`] (the desk scene as data: dimensions, mounts, rest pose, home, the
-//! 44 evaluation positions; `assets/kubi_desk.xml` is built from it) are in; the agent, the safety
-//! layer and the simulated robot arrive with the rest of the robot-side issue.
+//! Layout: [`hardware`] (the traits), [`safety`] (the only path from a command to the hardware),
+//! [`agent`] (the control loop and camera thread on the link), [`kinematics`] (UR5 forward and
+//! closed-form inverse kinematics), [`scene`] (the desk scene as data: dimensions, mounts, rest
+//! pose, home, the 44 evaluation positions), [`sim`] (the MuJoCo backend, feature `sim`, on by
+//! default).
+//! Real drivers (UR RTDE, Dynamixel neck, UVC stereo) are **not built yet**; the traits are
+//! shaped for them.
 
+pub mod agent;
+pub mod config;
+pub mod hardware;
 pub mod kinematics;
+pub mod safety;
 pub mod scene;
+#[cfg(feature = "sim")]
+pub mod sim;

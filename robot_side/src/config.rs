@@ -1,0 +1,255 @@
+//! The agent's TOML configuration file (`kubi robot --config FILE`).
+//!
+//! ```toml
+//! robot = "sim"            # robot name: keys live under kubi/<robot>/
+//! time = "paced"           # "paced" (real time) or "lockstep" (sim only: as fast as it goes)
+//! state_hz = 125.0
+//! camera_hz = 30.0
+//! width = 320              # per-eye render size of the simulated camera
+//! height = 180
+//! jpeg_quality = 80
+//! watchdog_ms = 200        # no fresh command for this long → hold
+//! max_joint_speed = 1.5    # rad/s, arm setpoint speed limit
+//! neck_max_speed = 3.0     # rad/s
+//! min_tool_z_above_desk = 0.01  # m: the tool point never goes lower than desk top + this
+//!
+//! [link]
+//! mode = "peer"            # or "client" (through a router)
+//! listen = ["tcp/127.0.0.1:7447"]
+//! connect = []
+//! ```
+
+use std::path::Path;
+
+use kubi_link::{LinkConfig, SessionMode};
+use serde::Deserialize;
+
+use crate::agent::{AgentConfig, TimeMode};
+use crate::safety::{ArmLimits, SafetyConfig};
+
+/// Errors reading the configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("reading {path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("parsing {path}: {detail}")]
+    Parse { path: String, detail: String },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// The file's contents. Every field has a default.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobotConfig {
+    pub robot: String,
+    pub time: TimeSetting,
+    pub state_hz: f64,
+    pub camera_hz: f64,
+    pub width: u32,
+    pub height: u32,
+    pub jpeg_quality: u8,
+    pub watchdog_ms: u64,
+    pub max_joint_speed: f64,
+    pub neck_max_speed: f64,
+    pub min_tool_z_above_desk: f64,
+    pub link: LinkSection,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TimeSetting {
+    Paced,
+    Lockstep,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LinkSection {
+    pub mode: String,
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+}
+
+impl Default for LinkSection {
+    fn default() -> Self {
+        LinkSection {
+            mode: "peer".to_owned(),
+            listen: vec!["tcp/127.0.0.1:7447".to_owned()],
+            connect: Vec::new(),
+        }
+    }
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        RobotConfig {
+            robot: "sim".to_owned(),
+            time: TimeSetting::Paced,
+            state_hz: kubi_protocol::geometry::STATE_RATE_HZ,
+            camera_hz: kubi_protocol::geometry::CAMERA_RATE_HZ,
+            width: 320,
+            height: 180,
+            jpeg_quality: kubi_protocol::jpeg::DEFAULT_QUALITY,
+            watchdog_ms: 200,
+            max_joint_speed: 1.5,
+            neck_max_speed: 3.0,
+            min_tool_z_above_desk: 0.01,
+            link: LinkSection::default(),
+        }
+    }
+}
+
+impl RobotConfig {
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml(&text).map_err(|e| match e {
+            ConfigError::Parse { detail, .. } => ConfigError::Parse {
+                path: path.display().to_string(),
+                detail,
+            },
+            other => other,
+        })
+    }
+
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        let cfg: RobotConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: "<string>".to_owned(),
+            detail: e.to_string(),
+        })?;
+        cfg.check()?;
+        Ok(cfg)
+    }
+
+    fn check(&self) -> Result<(), ConfigError> {
+        kubi_protocol::keys::validate_name(&self.robot)
+            .map_err(|e| ConfigError::Invalid(format!("robot: {e}")))?;
+        let positive = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(ConfigError::Invalid(format!(
+                    "{name} must be > 0 (got {v})"
+                )))
+            }
+        };
+        positive("state_hz", self.state_hz)?;
+        positive("camera_hz", self.camera_hz)?;
+        positive("max_joint_speed", self.max_joint_speed)?;
+        positive("neck_max_speed", self.neck_max_speed)?;
+        if self.max_joint_speed > crate::kinematics::UR5_MAX_JOINT_SPEED {
+            return Err(ConfigError::Invalid(format!(
+                "max_joint_speed {} exceeds the UR5's {} rad/s",
+                self.max_joint_speed,
+                crate::kinematics::UR5_MAX_JOINT_SPEED
+            )));
+        }
+        if self.camera_hz > self.state_hz {
+            return Err(ConfigError::Invalid(
+                "camera_hz must not exceed state_hz".into(),
+            ));
+        }
+        if self.width == 0 || self.height == 0 || self.width > 4096 || self.height > 4096 {
+            return Err(ConfigError::Invalid(format!(
+                "image size {}×{} out of 1..4096",
+                self.width, self.height
+            )));
+        }
+        if !matches!(self.link.mode.as_str(), "peer" | "client") {
+            return Err(ConfigError::Invalid(format!(
+                "link.mode must be \"peer\" or \"client\", not {:?}",
+                self.link.mode
+            )));
+        }
+        Ok(())
+    }
+
+    /// The agent settings; `desk_top_z` is the desk surface height of the scene.
+    pub fn agent(&self, desk_top_z: f64) -> AgentConfig {
+        AgentConfig {
+            robot: self.robot.clone(),
+            state_hz: self.state_hz,
+            camera_hz: self.camera_hz,
+            jpeg_quality: self.jpeg_quality,
+            time: match self.time {
+                TimeSetting::Paced => TimeMode::Paced,
+                TimeSetting::Lockstep => TimeMode::Lockstep,
+            },
+            safety: SafetyConfig {
+                arm: ArmLimits {
+                    max_speed: [self.max_joint_speed; 6],
+                    ..ArmLimits::default()
+                },
+                neck_max_speed: self.neck_max_speed,
+                min_tool_z: desk_top_z + self.min_tool_z_above_desk,
+                watchdog_ns: self.watchdog_ms * 1_000_000,
+            },
+            max_ticks: None,
+        }
+    }
+
+    pub fn link(&self) -> LinkConfig {
+        LinkConfig {
+            mode: if self.link.mode == "client" {
+                SessionMode::Client
+            } else {
+                SessionMode::Peer
+            },
+            listen: self.link.listen.clone(),
+            connect: self.link.connect.clone(),
+            multicast_scouting: false,
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn documented_example_parses() {
+        let text: String = include_str!("config.rs")
+            .lines()
+            .skip_while(|l| !l.starts_with("//! ```toml"))
+            .skip(1)
+            .take_while(|l| !l.starts_with("//! ```"))
+            .map(|l| l.trim_start_matches("//!").trim_start())
+            .collect::<Vec<_>>()
+            .join("\n");
+        let c = RobotConfig::from_toml(&text).unwrap();
+        assert_eq!(c, RobotConfig::default());
+        assert_eq!(c.agent(0.72).safety.min_tool_z, 0.73);
+    }
+
+    #[test]
+    fn bad_values_are_clear_errors() {
+        assert!(matches!(
+            RobotConfig::from_toml("robot = \"A/B\""),
+            Err(ConfigError::Invalid(_))
+        ));
+        assert!(matches!(
+            RobotConfig::from_toml("state_hz = -1.0"),
+            Err(ConfigError::Invalid(_))
+        ));
+        assert!(matches!(
+            RobotConfig::from_toml("max_joint_speed = 10.0"),
+            Err(ConfigError::Invalid(_))
+        ));
+        assert!(matches!(
+            RobotConfig::from_toml("typo = 1"),
+            Err(ConfigError::Parse { .. })
+        ));
+        assert!(matches!(
+            RobotConfig::from_toml("[link]\nmode = \"router\""),
+            Err(ConfigError::Invalid(_))
+        ));
+    }
+}

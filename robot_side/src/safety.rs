@@ -1,0 +1,597 @@
+//! The safety layer: the only way a command reaches the hardware.
+//!
+//! Every command source (teleoperation, policy) hands its targets to [`Safety`]; the control
+//! loop asks it each tick for the setpoints to send ([`Safety::tick`]). It enforces, in order:
+//! - **e-stop**: latched by an `Engage`, cleared only by an explicit `Reset`; while latched every
+//!   motion command is refused and the setpoints freeze where the robot is;
+//! - **finite numbers**: a command with NaN/inf anywhere is rejected whole;
+//! - **joint position limits**: an arm target outside the limits is rejected whole;
+//! - **workspace**: an arm target whose tool point lies below the desk surface (plus a margin) is
+//!   rejected, and each interpolated setpoint is checked again before it is sent;
+//! - **neck limits**: neck targets are clamped into yaw ±1.2, pitch 0..1.2 (a person's head goes
+//!   further than the robot's neck; clamping is the expected behaviour);
+//! - **velocity limits**: setpoints move towards their targets at most `max_speed · dt` per tick
+//!   (arm joints and neck), so a far target is approached, never jumped to;
+//! - **watchdog**: in teleop or policy mode, no fresh command within `watchdog` → hold (setpoints
+//!   freeze at the current setpoint) until the next command.
+//!
+//! Each refusal or change is counted in [`SafetyCounters`] and flagged in the state's fault
+//! bits. The layer is pure logic (no I/O, no clocks of its own): time comes in as arguments, so
+//! it is tested exactly.
+
+use kubi_protocol::geometry::{NECK_PITCH_MAX, NECK_PITCH_MIN, NECK_YAW_LIMIT};
+use kubi_protocol::messages::{EStop, EStopAction, Mode, NeckPose, SafetyCounters, faults};
+use nalgebra::Vector3;
+
+/// Joint-space limits of the arm.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmLimits {
+    pub min: [f64; 6],
+    pub max: [f64; 6],
+    /// Largest setpoint speed per joint, rad/s.
+    pub max_speed: [f64; 6],
+}
+
+impl Default for ArmLimits {
+    /// The UR5's ±2π range (elbow ±π to keep the arm out of self-collision) and a teleoperation
+    /// speed of 1.5 rad/s (the UR5's own maximum is π rad/s).
+    fn default() -> Self {
+        let tau = std::f64::consts::TAU;
+        let pi = std::f64::consts::PI;
+        ArmLimits {
+            min: [-tau, -tau, -pi, -tau, -tau, -tau],
+            max: [tau, tau, pi, tau, tau, tau],
+            max_speed: [1.5; 6],
+        }
+    }
+}
+
+/// Configuration of the safety layer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SafetyConfig {
+    pub arm: ArmLimits,
+    /// Largest neck setpoint speed, rad/s (yaw and pitch).
+    pub neck_max_speed: f64,
+    /// Lowest allowed tool-point height (world z, metres): the desk surface plus a margin.
+    pub min_tool_z: f64,
+    /// No fresh command for this long (ns) in teleop/policy mode → hold.
+    pub watchdog_ns: u64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        SafetyConfig {
+            arm: ArmLimits::default(),
+            neck_max_speed: 3.0,
+            min_tool_z: 0.0,
+            watchdog_ns: 200_000_000,
+        }
+    }
+}
+
+/// Forward kinematics of the tool point, world frame, for the workspace check.
+pub type ToolPointFn = Box<dyn Fn(&[f64; 6]) -> Vector3<f64> + Send>;
+
+/// A command from any source, already parsed (teleop messages map onto it 1:1; the policy
+/// executor produces it from chunks).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Command {
+    pub arm_joints: Option<[f64; 6]>,
+    pub gripper: Option<f64>,
+    pub neck: Option<NeckPose>,
+}
+
+/// What happened to a command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// Taken as it is.
+    Accepted,
+    /// Taken after clamping (neck range, gripper range).
+    Clamped,
+    /// Refused whole; the robot keeps its previous targets.
+    Rejected(Rejection),
+}
+
+/// Why a command was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rejection {
+    EStopLatched,
+    NonFinite,
+    JointLimit,
+    Workspace,
+    /// The source does not drive the robot in the current mode.
+    WrongMode,
+}
+
+/// Setpoints for the hardware this tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Setpoints {
+    pub arm: [f64; 6],
+    pub gripper: f64,
+    pub neck: NeckPose,
+}
+
+/// The safety layer's state.
+pub struct Safety {
+    cfg: SafetyConfig,
+    tool_point: ToolPointFn,
+    mode: Mode,
+    estop: bool,
+    /// Where the layer is taking the robot (accepted targets).
+    target: Setpoints,
+    /// What was sent last tick (moves towards `target` at limited speed).
+    setpoint: Setpoints,
+    last_command_ns: Option<u64>,
+    watchdog_holding: bool,
+    last_tick_ns: Option<u64>,
+    counters: SafetyCounters,
+    faults: u32,
+}
+
+impl std::fmt::Debug for Safety {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Safety")
+            .field("mode", &self.mode)
+            .field("estop", &self.estop)
+            .field("target", &self.target)
+            .field("setpoint", &self.setpoint)
+            .field("counters", &self.counters)
+            .finish_non_exhaustive()
+    }
+}
+
+fn finite(c: &Command) -> bool {
+    c.arm_joints.is_none_or(|j| j.iter().all(|v| v.is_finite()))
+        && c.gripper.is_none_or(f64::is_finite)
+        && c.neck
+            .is_none_or(|n| n.yaw.is_finite() && n.pitch.is_finite())
+}
+
+fn step_towards(from: f64, to: f64, max_step: f64) -> (f64, bool) {
+    let d = to - from;
+    if d.abs() <= max_step {
+        (to, false)
+    } else {
+        (from + max_step.copysign(d), true)
+    }
+}
+
+impl Safety {
+    /// Start holding at the measured `current` pose, in [`Mode::Hold`].
+    pub fn new(cfg: SafetyConfig, tool_point: ToolPointFn, current: Setpoints) -> Self {
+        Safety {
+            cfg,
+            tool_point,
+            mode: Mode::Hold,
+            estop: false,
+            target: current,
+            setpoint: current,
+            last_command_ns: None,
+            watchdog_holding: false,
+            last_tick_ns: None,
+            counters: SafetyCounters::default(),
+            faults: 0,
+        }
+    }
+
+    pub fn config(&self) -> &SafetyConfig {
+        &self.cfg
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    pub fn estop_latched(&self) -> bool {
+        self.estop
+    }
+
+    pub fn counters(&self) -> SafetyCounters {
+        self.counters
+    }
+
+    /// Count a payload on a command key that failed to decode.
+    pub fn count_malformed(&mut self) {
+        self.counters.malformed += 1;
+    }
+
+    /// [`faults`] bits for the state message.
+    pub fn faults(&self) -> u32 {
+        let mut f = self.faults;
+        if self.estop {
+            f |= faults::ESTOP_LATCHED;
+        }
+        if self.watchdog_holding {
+            f |= faults::WATCHDOG_HOLD;
+        }
+        f
+    }
+
+    /// Switch mode. Refused (returns false) while the e-stop is latched, except to Hold.
+    /// Entering any mode re-bases the targets on the current setpoint, so nothing stale moves.
+    pub fn set_mode(&mut self, mode: Mode, now_ns: u64) -> bool {
+        if self.estop && mode != Mode::Hold {
+            self.counters.estop_refused += 1;
+            return false;
+        }
+        self.mode = mode;
+        self.target = self.setpoint;
+        self.last_command_ns = Some(now_ns);
+        self.watchdog_holding = false;
+        true
+    }
+
+    /// Handle an e-stop message. Engage latches and freezes; Reset clears the latch into Hold.
+    pub fn estop(&mut self, msg: &EStop) {
+        match msg.action {
+            EStopAction::Engage => {
+                self.estop = true;
+                self.mode = Mode::Hold;
+                self.target = self.setpoint;
+            }
+            EStopAction::Reset => {
+                self.estop = false;
+                self.mode = Mode::Hold;
+                self.target = self.setpoint;
+            }
+        }
+    }
+
+    /// Offer a command from `source` (the mode it belongs to) at `now_ns`.
+    pub fn command(&mut self, source: Mode, cmd: &Command, now_ns: u64) -> Verdict {
+        let verdict = self.judge(source, cmd, now_ns);
+        self.faults &= !(faults::LAST_COMMAND_REJECTED | faults::LAST_COMMAND_CLAMPED);
+        match verdict {
+            Verdict::Rejected(_) => self.faults |= faults::LAST_COMMAND_REJECTED,
+            Verdict::Clamped => self.faults |= faults::LAST_COMMAND_CLAMPED,
+            Verdict::Accepted => {}
+        }
+        verdict
+    }
+
+    fn judge(&mut self, source: Mode, cmd: &Command, now_ns: u64) -> Verdict {
+        if self.estop {
+            self.counters.estop_refused += 1;
+            return Verdict::Rejected(Rejection::EStopLatched);
+        }
+        if source != self.mode || source == Mode::Hold {
+            return Verdict::Rejected(Rejection::WrongMode);
+        }
+        if !finite(cmd) {
+            self.counters.non_finite += 1;
+            return Verdict::Rejected(Rejection::NonFinite);
+        }
+        if let Some(q) = &cmd.arm_joints {
+            let l = &self.cfg.arm;
+            if (0..6).any(|i| q[i] < l.min[i] || q[i] > l.max[i]) {
+                self.counters.joint_limit += 1;
+                return Verdict::Rejected(Rejection::JointLimit);
+            }
+            if (self.tool_point)(q).z < self.cfg.min_tool_z {
+                self.counters.workspace += 1;
+                return Verdict::Rejected(Rejection::Workspace);
+            }
+        }
+        // Accepted (possibly clamped): a fresh command feeds the watchdog.
+        self.last_command_ns = Some(now_ns);
+        self.watchdog_holding = false;
+        let mut clamped = false;
+        if let Some(q) = cmd.arm_joints {
+            self.target.arm = q;
+        }
+        if let Some(g) = cmd.gripper {
+            let c = g.clamp(0.0, 1.0);
+            clamped |= c != g;
+            self.target.gripper = c;
+        }
+        if let Some(n) = cmd.neck {
+            let c = NeckPose::new(
+                n.yaw.clamp(-NECK_YAW_LIMIT, NECK_YAW_LIMIT),
+                n.pitch.clamp(NECK_PITCH_MIN, NECK_PITCH_MAX),
+            );
+            if c != n {
+                self.counters.neck_clamped += 1;
+                clamped = true;
+            }
+            self.target.neck = c;
+        }
+        if clamped {
+            Verdict::Clamped
+        } else {
+            Verdict::Accepted
+        }
+    }
+
+    /// The setpoints to send now. Applies the watchdog, then moves each setpoint towards its
+    /// target within the speed limits, checking the workspace of the arm's next setpoint.
+    pub fn tick(&mut self, now_ns: u64) -> Setpoints {
+        let dt = self
+            .last_tick_ns
+            .map(|t| now_ns.saturating_sub(t) as f64 * 1e-9)
+            .unwrap_or(0.0)
+            // A long stall (debugger, overloaded host) must not license a big jump.
+            .min(0.05);
+        self.last_tick_ns = Some(now_ns);
+
+        let driving = matches!(self.mode, Mode::Teleop | Mode::Policy);
+        if driving && !self.estop {
+            let stale = self
+                .last_command_ns
+                .is_none_or(|t| now_ns.saturating_sub(t) > self.cfg.watchdog_ns);
+            if stale && !self.watchdog_holding {
+                self.watchdog_holding = true;
+                self.counters.watchdog_holds += 1;
+            }
+            if self.watchdog_holding {
+                self.target = self.setpoint;
+            }
+        }
+        if self.estop || self.mode == Mode::Hold {
+            self.target.arm = self.setpoint.arm;
+            self.target.neck = self.setpoint.neck;
+        }
+
+        let mut next = self.setpoint;
+        let mut arm_clamped = false;
+        for i in 0..6 {
+            let (v, c) = step_towards(
+                self.setpoint.arm[i],
+                self.target.arm[i],
+                self.cfg.arm.max_speed[i] * dt,
+            );
+            next.arm[i] = v;
+            arm_clamped |= c;
+        }
+        let neck_step = self.cfg.neck_max_speed * dt;
+        next.neck.yaw = step_towards(self.setpoint.neck.yaw, self.target.neck.yaw, neck_step).0;
+        next.neck.pitch =
+            step_towards(self.setpoint.neck.pitch, self.target.neck.pitch, neck_step).0;
+        next.gripper = self.target.gripper;
+        if arm_clamped && next.arm != self.setpoint.arm && self.faults & VELOCITY_NOTED == 0 {
+            self.counters.velocity_clamped += 1;
+            self.faults |= VELOCITY_NOTED;
+        }
+        if !arm_clamped {
+            self.faults &= !VELOCITY_NOTED;
+        }
+        // The interpolated path may dip where neither end does: check every setpoint.
+        if next.arm != self.setpoint.arm && (self.tool_point)(&next.arm).z < self.cfg.min_tool_z {
+            self.counters.workspace += 1;
+            next.arm = self.setpoint.arm;
+            self.target.arm = self.setpoint.arm;
+        }
+        self.setpoint = next;
+        next
+    }
+
+    /// The current setpoints (what was sent last).
+    pub fn setpoints(&self) -> Setpoints {
+        self.setpoint
+    }
+}
+
+/// Internal bit (never published): a velocity clamp of the current approach was already counted.
+const VELOCITY_NOTED: u32 = 1 << 31;
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    /// A toy tool point: z = 0.5 + q[1] (so q[1] < −0.5 is "below the desk").
+    fn safety() -> Safety {
+        let start = Setpoints {
+            arm: [0.0; 6],
+            gripper: 0.0,
+            neck: NeckPose::new(0.0, 0.5),
+        };
+        Safety::new(
+            SafetyConfig::default(),
+            Box::new(|q: &[f64; 6]| Vector3::new(0.0, 0.0, 0.5 + q[1])),
+            start,
+        )
+    }
+
+    fn teleop(s: &mut Safety, t: u64) {
+        assert!(s.set_mode(Mode::Teleop, t));
+    }
+
+    fn arm(q1: f64) -> Command {
+        Command {
+            arm_joints: Some([0.0, q1, 0.0, 0.0, 0.0, 0.0]),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn hold_mode_ignores_commands() {
+        let mut s = safety();
+        assert_eq!(
+            s.command(Mode::Teleop, &arm(0.3), 0),
+            Verdict::Rejected(Rejection::WrongMode)
+        );
+        for t in 0..10 {
+            assert_eq!(s.tick(t * 8 * MS).arm, [0.0; 6]);
+        }
+    }
+
+    #[test]
+    fn setpoints_approach_targets_at_the_speed_limit() {
+        let mut s = safety();
+        teleop(&mut s, 0);
+        s.tick(0);
+        assert_eq!(s.command(Mode::Teleop, &arm(0.3), 0), Verdict::Accepted);
+        let p = s.tick(8 * MS);
+        // 1.5 rad/s × 8 ms = 0.012 rad
+        assert!((p.arm[1] - 0.012).abs() < 1e-12, "{}", p.arm[1]);
+        assert_eq!(s.counters().velocity_clamped, 1);
+        let mut t = 8;
+        for _ in 0..30 {
+            t += 8;
+            s.command(Mode::Teleop, &arm(0.3), t * MS);
+            s.tick(t * MS);
+        }
+        assert!((s.setpoints().arm[1] - 0.3).abs() < 1e-12);
+        // One approach counts once.
+        assert_eq!(s.counters().velocity_clamped, 1);
+    }
+
+    #[test]
+    fn non_finite_and_out_of_limit_commands_are_rejected_and_counted() {
+        let mut s = safety();
+        teleop(&mut s, 0);
+        assert_eq!(
+            s.command(Mode::Teleop, &arm(f64::NAN), 0),
+            Verdict::Rejected(Rejection::NonFinite)
+        );
+        let inf_neck = Command {
+            neck: Some(NeckPose::new(f64::INFINITY, 0.0)),
+            ..Default::default()
+        };
+        assert_eq!(
+            s.command(Mode::Teleop, &inf_neck, 0),
+            Verdict::Rejected(Rejection::NonFinite)
+        );
+        let mut far = arm(0.0);
+        far.arm_joints.as_mut().unwrap()[2] = 4.0; // elbow beyond ±π
+        assert_eq!(
+            s.command(Mode::Teleop, &far, 0),
+            Verdict::Rejected(Rejection::JointLimit)
+        );
+        assert_eq!(
+            s.command(Mode::Teleop, &arm(-0.6), 0),
+            Verdict::Rejected(Rejection::Workspace)
+        );
+        let c = s.counters();
+        assert_eq!((c.non_finite, c.joint_limit, c.workspace), (2, 1, 1));
+        assert_ne!(s.faults() & faults::LAST_COMMAND_REJECTED, 0);
+        // Nothing moved.
+        for t in 1..20 {
+            s.command(Mode::Teleop, &Command::default(), t * 8 * MS);
+            assert_eq!(s.tick(t * 8 * MS).arm, [0.0; 6]);
+        }
+    }
+
+    #[test]
+    fn neck_is_clamped_into_its_range() {
+        let mut s = safety();
+        teleop(&mut s, 0);
+        let cmd = Command {
+            neck: Some(NeckPose::new(2.0, -0.3)),
+            ..Default::default()
+        };
+        assert_eq!(s.command(Mode::Teleop, &cmd, 0), Verdict::Clamped);
+        assert_eq!(s.counters().neck_clamped, 1);
+        let mut t = 0;
+        for _ in 0..200 {
+            t += 8;
+            s.command(Mode::Teleop, &cmd, t * MS);
+            s.tick(t * MS);
+        }
+        let n = s.setpoints().neck;
+        assert!(
+            (n.yaw - 1.2).abs() < 1e-12 && n.pitch.abs() < 1e-12,
+            "{n:?}"
+        );
+    }
+
+    #[test]
+    fn watchdog_holds_when_commands_stop_and_resumes_on_the_next() {
+        let mut s = safety();
+        teleop(&mut s, 0);
+        s.tick(0);
+        s.command(Mode::Teleop, &arm(1.0), 0);
+        let mut t = 0;
+        // Commands stop at t = 0; the watchdog (200 ms) fires after 200 ms.
+        let mut held_at = None;
+        while t < 400 {
+            t += 8;
+            let p = s.tick(t * MS);
+            if s.faults() & faults::WATCHDOG_HOLD != 0 && held_at.is_none() {
+                held_at = Some((t, p.arm[1]));
+            }
+        }
+        let (when, q1) = held_at.unwrap();
+        assert!(when > 200 && when <= 208, "held at {when} ms");
+        // It moved until then, and not after.
+        assert!((q1 - 1.5 * 0.2).abs() < 0.02, "{q1}");
+        assert_eq!(s.setpoints().arm[1], q1);
+        assert_eq!(s.counters().watchdog_holds, 1);
+        // A fresh command resumes.
+        s.command(Mode::Teleop, &arm(1.0), t * MS);
+        let p = s.tick((t + 8) * MS);
+        assert!(p.arm[1] > q1);
+        assert_eq!(s.faults() & faults::WATCHDOG_HOLD, 0);
+    }
+
+    #[test]
+    fn estop_latches_until_reset() {
+        let mut s = safety();
+        teleop(&mut s, 0);
+        s.tick(0);
+        s.command(Mode::Teleop, &arm(1.0), 0);
+        s.tick(8 * MS);
+        let frozen = s.setpoints().arm;
+        s.estop(&EStop {
+            action: EStopAction::Engage,
+            issuer: "test".into(),
+            reason: String::new(),
+        });
+        for t in 2..50 {
+            assert_eq!(
+                s.command(Mode::Teleop, &arm(1.0), t * 8 * MS),
+                Verdict::Rejected(Rejection::EStopLatched)
+            );
+            assert_eq!(s.tick(t * 8 * MS).arm, frozen);
+        }
+        assert!(!s.set_mode(Mode::Teleop, 400 * MS));
+        assert_ne!(s.faults() & faults::ESTOP_LATCHED, 0);
+        s.estop(&EStop {
+            action: EStopAction::Reset,
+            issuer: "test".into(),
+            reason: String::new(),
+        });
+        assert_eq!(s.mode(), Mode::Hold);
+        assert_eq!(s.faults() & faults::ESTOP_LATCHED, 0);
+        // Reset does not resume motion by itself.
+        assert_eq!(s.tick(500 * MS).arm, frozen);
+        assert!(s.set_mode(Mode::Teleop, 500 * MS));
+    }
+
+    #[test]
+    fn interpolated_setpoints_are_checked_against_the_workspace() {
+        // Tool z = 0.5 + q1 − 2·q2·(1 − q2): both ends q2 = 0 and q2 = 1 are fine (z = 0.5), the
+        // path through q2 = 0.5 dips to z = 0.0 < 0.1.
+        let start = Setpoints {
+            arm: [0.0; 6],
+            gripper: 0.0,
+            neck: NeckPose::default(),
+        };
+        let mut s = Safety::new(
+            SafetyConfig {
+                min_tool_z: 0.1,
+                ..SafetyConfig::default()
+            },
+            Box::new(|q: &[f64; 6]| Vector3::new(0.0, 0.0, 0.5 + q[1] - 2.0 * q[2] * (1.0 - q[2]))),
+            start,
+        );
+        teleop(&mut s, 0);
+        s.tick(0);
+        let cmd = Command {
+            arm_joints: Some([0.0, 0.0, 1.0, 0.0, 0.0, 0.0]),
+            ..Default::default()
+        };
+        assert_eq!(s.command(Mode::Teleop, &cmd, 0), Verdict::Accepted);
+        let mut t = 0;
+        for _ in 0..200 {
+            t += 8;
+            s.command(Mode::Teleop, &cmd, t * MS);
+            let p = s.tick(t * MS);
+            let z = 0.5 + p.arm[1] - 2.0 * p.arm[2] * (1.0 - p.arm[2]);
+            assert!(z >= 0.1, "setpoint below the desk: z {z}");
+        }
+        assert!(s.counters().workspace >= 1);
+    }
+}

@@ -1,0 +1,392 @@
+//! The agent on real Zenoh sessions (loopback) driving the real MuJoCo simulated robot.
+#![allow(clippy::unwrap_used)]
+
+use std::time::{Duration, Instant};
+
+use kubi_link::{Delivery, Link, LinkConfig, Subscriber};
+use kubi_protocol::jpeg::JpegCodec;
+use kubi_protocol::keys::RobotKeys;
+use kubi_protocol::messages::*;
+use kubi_protocol::{Header, Message};
+use kubi_robot::agent::{self, AgentConfig, AgentHandle, TimeMode};
+use kubi_robot::sim::{Sim, SimCameraConfig};
+
+const WAIT: Duration = Duration::from_secs(20);
+
+struct Rig {
+    sim: Sim,
+    agent: Option<AgentHandle>,
+    client: Link,
+    _robot_link: Link,
+    keys: RobotKeys,
+}
+
+async fn rig(cfg: AgentConfig, cam: SimCameraConfig) -> Rig {
+    let sim = Sim::load(1_000_000_000).unwrap();
+    let robot_link = Link::loopback().await.unwrap();
+    let client = Link::open(&LinkConfig::loopback_connect(&robot_link.locators().await))
+        .await
+        .unwrap();
+    assert!(client.wait_for_peers(1, WAIT).await);
+    let keys = RobotKeys::new(&cfg.robot).unwrap();
+    let agent = agent::start(cfg, &robot_link, sim.hardware(cam))
+        .await
+        .unwrap();
+    Rig {
+        sim,
+        agent: Some(agent),
+        client,
+        _robot_link: robot_link,
+        keys,
+    }
+}
+
+fn rest_neck_of(sim: &Sim) -> NeckPose {
+    let _ = sim;
+    kubi_robot::scene::NECK_REST
+}
+
+/// Where the left eye's optical axis meets the desk (at apple-centre height).
+fn view_centre_on_desk(neck: NeckPose) -> nalgebra::Vector3<f64> {
+    use kubi_robot::scene::{APPLE_RADIUS, DESK_TOP_Z, Eye, camera_pose};
+    let cam = camera_pose(&neck, Eye::Left);
+    let origin = cam.translation.vector;
+    let axis = cam.rotation * nalgebra::Vector3::z();
+    let t = (DESK_TOP_Z + APPLE_RADIUS - origin.z) / axis.z;
+    origin + axis * t
+}
+
+async fn next<M: Message>(sub: &Subscriber<M>) -> kubi_link::Received<M> {
+    tokio::time::timeout(WAIT, sub.recv())
+        .await
+        .unwrap()
+        .unwrap()
+}
+
+/// The centroid (u, v) of the apple's red pixels in an RGB image, if any are visible.
+fn red_centroid(img: &kubi_protocol::jpeg::RgbImage) -> Option<(f64, f64)> {
+    let (mut su, mut sv, mut n) = (0.0, 0.0, 0.0);
+    for (i, px) in img.data.chunks_exact(3).enumerate() {
+        let (r, g, b) = (i32::from(px[0]), i32::from(px[1]), i32::from(px[2]));
+        if r > 120 && r > 2 * g && r > 2 * b {
+            su += (i as u32 % img.width) as f64 + 0.5;
+            sv += (i as u32 / img.width) as f64 + 0.5;
+            n += 1.0;
+        }
+    }
+    (n > 3.0).then(|| (su / n, sv / n))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_turns_the_neck_and_sees_the_view_turn() {
+    let cfg = AgentConfig {
+        time: TimeMode::Paced,
+        ..AgentConfig::default()
+    };
+    let cam = SimCameraConfig {
+        width: 320,
+        height: 180,
+    };
+    let rig = rig(cfg, cam).await;
+    // Put the apple in the middle of the view at the rest pose.
+    let centre = view_centre_on_desk(rest_neck_of(&rig.sim));
+    rig.sim.world().set_apple(centre);
+    let frames = rig
+        .client
+        .subscribe::<StereoFrame>(&rig.keys.stereo(), Delivery::Latest)
+        .await
+        .unwrap();
+    let cmd = rig
+        .client
+        .publisher::<TeleopCommand>(&rig.keys.command())
+        .await
+        .unwrap();
+    let mode = rig
+        .client
+        .publisher::<ModeRequest>(&rig.keys.mode())
+        .await
+        .unwrap();
+
+    let first = next(&frames).await;
+    let rest_neck = first.msg.neck;
+    let img = JpegCodec::decode_rgb(&first.msg.left_jpeg, Default::default()).unwrap();
+    let (u0, v0) = red_centroid(&img).expect("apple visible at the rest pose");
+
+    // Turn the head left by 0.3 rad (keeping the pitch) and wait until a frame shows it.
+    let target = NeckPose::new(rest_neck.yaw + 0.3, rest_neck.pitch);
+    let deadline = Instant::now() + WAIT;
+    let turned = loop {
+        mode.put(&ModeRequest { mode: Mode::Teleop }).await.unwrap();
+        cmd.put(&TeleopCommand {
+            neck: Some(target),
+            ..Default::default()
+        })
+        .await
+        .unwrap();
+        let f = next(&frames).await;
+        if (f.msg.neck.yaw - target.yaw).abs() < 0.005 {
+            break f;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "neck never reached {target:?}: {:?}",
+            f.msg.neck
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    let img = JpegCodec::decode_rgb(&turned.msg.left_jpeg, Default::default()).unwrap();
+    let (u1, v1) = red_centroid(&img).expect("apple still visible after a 0.3 rad turn");
+    // Turning left moves the world right in the image; roughly fx·tan(0.3) pixels near the
+    // centre (fx = 116 at 320 px wide: ~36 px).
+    let fx = turned.msg.intrinsics.fx;
+    let expected = fx * 0.3f64.tan();
+    assert!(
+        u1 > u0,
+        "apple moved left ({u0} → {u1}) when the head turned left"
+    );
+    assert!(
+        ((u1 - u0) - expected).abs() < 0.35 * expected,
+        "moved {} px, expected ~{expected}",
+        u1 - u0
+    );
+    assert!((v1 - v0).abs() < 0.25 * expected, "v moved {v0} → {v1}");
+    rig.agent.unwrap().stop().unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn paced_rates_state_125_hz_frames_30_hz() {
+    let cfg = AgentConfig {
+        time: TimeMode::Paced,
+        ..AgentConfig::default()
+    };
+    let rig = rig(
+        cfg,
+        SimCameraConfig {
+            width: 160,
+            height: 90,
+        },
+    )
+    .await;
+    let states = rig
+        .client
+        .subscribe::<RobotState>(&rig.keys.state(), Delivery::Fifo(4096))
+        .await
+        .unwrap();
+    let frames = rig
+        .client
+        .subscribe::<StereoFrame>(&rig.keys.stereo(), Delivery::Fifo(512))
+        .await
+        .unwrap();
+    next(&states).await;
+    next(&frames).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    states.drain();
+    frames.drain();
+    let window = Duration::from_secs(3);
+    tokio::time::sleep(window).await;
+    let s = states.drain();
+    let f = frames.drain();
+    // Rates by sender time stamps (the sim clock), and by arrival count.
+    let span = |a: u64, b: u64| (b - a) as f64 * 1e-9;
+    let state_hz =
+        (s.len() - 1) as f64 / span(s[0].header.stamp_ns, s[s.len() - 1].header.stamp_ns);
+    let frame_hz =
+        (f.len() - 1) as f64 / span(f[0].header.stamp_ns, f[f.len() - 1].header.stamp_ns);
+    let arrived_state_hz = s.len() as f64 / window.as_secs_f64();
+    let arrived_frame_hz = f.len() as f64 / window.as_secs_f64();
+    assert!(
+        (state_hz - 125.0).abs() < 2.0,
+        "state at {state_hz} Hz (sim clock)"
+    );
+    assert!(
+        (arrived_state_hz - 125.0).abs() < 15.0,
+        "state arrived at {arrived_state_hz} Hz"
+    );
+    assert!(
+        (frame_hz - 30.0).abs() < 3.0,
+        "frames at {frame_hz} Hz (sim clock)"
+    );
+    assert!(
+        (arrived_frame_hz - 30.0).abs() < 5.0,
+        "frames arrived at {arrived_frame_hz} Hz"
+    );
+    // Consecutive steps, nothing lost on loopback.
+    assert!(s.windows(2).all(|w| w[1].msg.step == w[0].msg.step + 1));
+    assert_eq!(states.stats().missed(), 0);
+    rig.agent.unwrap().stop().unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn watchdog_estop_and_bad_commands_keep_the_robot_still() {
+    let cfg = AgentConfig {
+        time: TimeMode::Paced,
+        ..AgentConfig::default()
+    };
+    let rig = rig(
+        cfg,
+        SimCameraConfig {
+            width: 64,
+            height: 36,
+        },
+    )
+    .await;
+    let states = rig
+        .client
+        .subscribe::<RobotState>(&rig.keys.state(), Delivery::Latest)
+        .await
+        .unwrap();
+    let cmd = rig
+        .client
+        .publisher::<TeleopCommand>(&rig.keys.command())
+        .await
+        .unwrap();
+    let mode = rig
+        .client
+        .publisher::<ModeRequest>(&rig.keys.mode())
+        .await
+        .unwrap();
+    let estop = rig
+        .client
+        .publisher::<EStop>(&rig.keys.estop())
+        .await
+        .unwrap();
+    let home = next(&states).await.msg;
+
+    // 1. Teleop a slow base rotation at 50 Hz for a while, then stop sending.
+    let deadline = Instant::now() + WAIT;
+    while next(&states).await.msg.mode != Mode::Teleop {
+        mode.put(&ModeRequest { mode: Mode::Teleop }).await.unwrap();
+        assert!(Instant::now() < deadline);
+    }
+    let mut target = home.joints;
+    target[0] += 0.8;
+    for _ in 0..25 {
+        cmd.put(&TeleopCommand {
+            arm_joints: Some(target),
+            ..Default::default()
+        })
+        .await
+        .unwrap();
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let stopped_at = Instant::now();
+    // Within the watchdog time (200 ms) plus a few ticks, the state shows the hold.
+    let held = loop {
+        let s = next(&states).await;
+        if s.msg.faults & faults::WATCHDOG_HOLD != 0 {
+            break s.msg;
+        }
+        assert!(
+            stopped_at.elapsed() < Duration::from_millis(600),
+            "no watchdog hold"
+        );
+    };
+    assert!(stopped_at.elapsed() >= Duration::from_millis(150));
+    assert!(held.safety.watchdog_holds >= 1);
+    let moved = held.joints[0] - home.joints[0];
+    assert!(
+        moved > 0.05 && moved < 0.8,
+        "base moved {moved} before the hold"
+    );
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let later = next(&states).await.msg;
+    assert!(
+        (later.joints[0] - held.joints[0]).abs() < 0.01,
+        "drifted after hold: {} → {}",
+        held.joints[0],
+        later.joints[0]
+    );
+
+    // 2. Garbage and out-of-range commands: rejected, counted, robot still.
+    rig.client
+        .session()
+        .put(rig.keys.command(), vec![1u8, 2, 3])
+        .await
+        .unwrap();
+    let mut nan = target;
+    nan[2] = f64::NAN; // cannot even be encoded: forge it on the wire
+    let good = kubi_protocol::encode(
+        &TeleopCommand {
+            arm_joints: Some(target),
+            ..Default::default()
+        },
+        &Header::new::<TeleopCommand>(0, 0, 0),
+    )
+    .unwrap();
+    let mut forged = good.clone();
+    let at = forged
+        .windows(8)
+        .position(|w| w == target[2].to_le_bytes())
+        .unwrap();
+    forged[at..at + 8].copy_from_slice(&nan[2].to_le_bytes());
+    rig.client
+        .session()
+        .put(rig.keys.command(), forged)
+        .await
+        .unwrap();
+    let mut beyond = later.joints;
+    beyond[2] = 4.0; // elbow past ±π
+    cmd.put(&TeleopCommand {
+        arm_joints: Some(beyond),
+        ..Default::default()
+    })
+    .await
+    .unwrap();
+    let deadline = Instant::now() + WAIT;
+    let s = loop {
+        let s = next(&states).await.msg;
+        if s.safety.malformed >= 2 && s.safety.joint_limit >= 1 {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "counters {:?}", s.safety);
+    };
+    assert!(
+        (s.joints[2] - later.joints[2]).abs() < 0.01,
+        "elbow moved on a rejected command"
+    );
+
+    // 3. E-stop latches: commands are refused until reset.
+    estop
+        .put(&EStop {
+            action: EStopAction::Engage,
+            issuer: "test".into(),
+            reason: "test".into(),
+        })
+        .await
+        .unwrap();
+    let deadline = Instant::now() + WAIT;
+    while next(&states).await.msg.faults & faults::ESTOP_LATCHED == 0 {
+        assert!(Instant::now() < deadline);
+    }
+    let frozen = next(&states).await.msg.joints;
+    let mut go = frozen;
+    go[0] -= 0.5;
+    for _ in 0..20 {
+        mode.put(&ModeRequest { mode: Mode::Teleop }).await.unwrap();
+        cmd.put(&TeleopCommand {
+            arm_joints: Some(go),
+            ..Default::default()
+        })
+        .await
+        .unwrap();
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let s = next(&states).await.msg;
+    assert_ne!(s.faults & faults::ESTOP_LATCHED, 0);
+    assert_eq!(s.mode, Mode::Hold);
+    assert!(s.safety.estop_refused >= 20);
+    assert!((s.joints[0] - frozen[0]).abs() < 0.01, "moved under e-stop");
+    estop
+        .put(&EStop {
+            action: EStopAction::Reset,
+            issuer: "test".into(),
+            reason: String::new(),
+        })
+        .await
+        .unwrap();
+    let deadline = Instant::now() + WAIT;
+    while next(&states).await.msg.faults & faults::ESTOP_LATCHED != 0 {
+        assert!(Instant::now() < deadline);
+    }
+    rig.agent.unwrap().stop().unwrap();
+}
