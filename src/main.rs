@@ -19,8 +19,9 @@ const STATUS: &str = "\
 Built so far:
   protocol      messages, versioned envelope, bincode codec, keys, JPEG stereo codec, math
   link          typed Zenoh link (loopback peers, per-kind QoS, drop counters, queries, liveliness)
+  robot         robot agent, safety layer, MuJoCo simulated robot (`kubi robot --sim`);
+                real UR5 / Dynamixel / UVC drivers are not built yet
 Not built yet (arrive with their issues; no subcommand pretends otherwise):
-  robot         robot agent, safety layer, MuJoCo simulated robot        (`kubi robot --sim`)
   operator      decoupled-projection HMD view, tracking, scripted expert (`kubi operator`)
   record        MCAP recording, replay, dataset tools                    (`kubi record|replay|dataset`)
   models        training, ONNX export, inference server, policy runs    (`kubi serve|collect|run`)";
@@ -42,6 +43,25 @@ enum Command {
         #[arg(long, default_value_t = 90)]
         frames: usize,
     },
+    /// Run the robot agent. Only the simulated robot exists so far (`--sim`); real UR5 /
+    /// Dynamixel / UVC drivers are not built yet.
+    Robot {
+        /// Use the MuJoCo simulated robot (the only backend built so far).
+        #[arg(long)]
+        sim: bool,
+        /// Real time (default).
+        #[arg(long, conflicts_with = "lockstep")]
+        paced: bool,
+        /// As fast as it goes, deterministic (simulation only).
+        #[arg(long)]
+        lockstep: bool,
+        /// TOML configuration (robot name, rates, resolution, endpoints); see docs/robot.md.
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
+        /// Stop after this many seconds of (simulated) time.
+        #[arg(long)]
+        duration: Option<f64>,
+    },
 }
 
 fn main() -> Result<()> {
@@ -59,7 +79,85 @@ fn main() -> Result<()> {
         .context("starting the tokio runtime")?;
     match cli.command {
         Command::Demo { frames } => rt.block_on(demo(frames)),
+        Command::Robot {
+            sim,
+            paced: _,
+            lockstep,
+            config,
+            duration,
+        } => rt.block_on(robot(sim, lockstep, config, duration)),
     }
+}
+
+async fn robot(
+    sim: bool,
+    lockstep: bool,
+    config: Option<std::path::PathBuf>,
+    duration: Option<f64>,
+) -> Result<()> {
+    use kubi_robot::config::{RobotConfig, TimeSetting};
+    if !sim {
+        bail!(
+            "only the simulated robot is built so far: run `kubi robot --sim` (real drivers are not built yet)"
+        );
+    }
+    let mut cfg = match &config {
+        Some(p) => RobotConfig::from_file(p)?,
+        None => RobotConfig::default(),
+    };
+    if lockstep {
+        cfg.time = TimeSetting::Lockstep;
+    }
+    let sim = kubi_robot::sim::Sim::load(now_ns())?;
+    let desk_top = kubi_robot::scene::DESK_TOP_Z;
+    let mut agent_cfg = cfg.agent(desk_top);
+    if let Some(d) = duration {
+        agent_cfg.max_ticks = Some((d * agent_cfg.state_hz).ceil() as u64);
+    }
+    let link = Link::open(&cfg.link())
+        .await
+        .context("opening the Zenoh session")?;
+    let hw = sim.hardware(kubi_robot::sim::SimCameraConfig {
+        width: cfg.width,
+        height: cfg.height,
+    });
+    let agent = kubi_robot::agent::start(agent_cfg, &link, hw).await?;
+    println!(
+        "kubi robot: simulated robot {:?} on {} ({:?} time, camera {}×{} at {} Hz, state {} Hz). Ctrl-C stops.",
+        cfg.robot,
+        link.locators().await.join(", "),
+        cfg.time,
+        cfg.width,
+        cfg.height,
+        cfg.camera_hz,
+        cfg.state_hz
+    );
+    loop {
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => break,
+            _ = tokio::time::sleep(Duration::from_millis(100)) => {
+                if agent.finished() { break; }
+            }
+        }
+    }
+    let stats = &agent.stats;
+    println!(
+        "stopped: {} ticks, {} states, {} frames published, {} camera errors, {} overruns",
+        stats.ticks.load(std::sync::atomic::Ordering::Relaxed),
+        stats
+            .states_published
+            .load(std::sync::atomic::Ordering::Relaxed),
+        stats
+            .frames_published
+            .load(std::sync::atomic::Ordering::Relaxed),
+        stats
+            .camera_errors
+            .load(std::sync::atomic::Ordering::Relaxed),
+        stats.overruns.load(std::sync::atomic::Ordering::Relaxed),
+    );
+    agent.stop()?;
+    link.close().await?;
+    Ok(())
 }
 
 async fn demo(frames: usize) -> Result<()> {
