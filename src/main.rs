@@ -110,7 +110,8 @@ async fn robot(
     }
     let sim = kubi_robot::sim::Sim::load(now_ns())?;
     let desk_top = kubi_robot::scene::DESK_TOP_Z;
-    let mut agent_cfg = cfg.agent(desk_top);
+    let limits = kubi_robot::scene::task_limits()?;
+    let mut agent_cfg = cfg.agent(desk_top, limits);
     if let Some(d) = duration {
         agent_cfg.max_ticks = Some((d * agent_cfg.state_hz).ceil() as u64);
     }

@@ -25,7 +25,7 @@ use kubi_link::{LinkConfig, SessionMode};
 use serde::Deserialize;
 
 use crate::agent::{AgentConfig, TimeMode};
-use crate::safety::{ArmLimits, SafetyConfig};
+use crate::safety::{JointLimits, SafetyConfig};
 
 /// Errors reading the configuration.
 #[derive(Debug, thiserror::Error)]
@@ -171,8 +171,9 @@ impl RobotConfig {
         Ok(())
     }
 
-    /// The agent settings; `desk_top_z` is the desk surface height of the scene.
-    pub fn agent(&self, desk_top_z: f64) -> AgentConfig {
+    /// The agent settings; `desk_top_z` is the desk surface height of the scene and `limits` the
+    /// arm's joint range for the task (the speed limit comes from this file).
+    pub fn agent(&self, desk_top_z: f64, limits: JointLimits) -> AgentConfig {
         AgentConfig {
             robot: self.robot.clone(),
             state_hz: self.state_hz,
@@ -183,9 +184,9 @@ impl RobotConfig {
                 TimeSetting::Lockstep => TimeMode::Lockstep,
             },
             safety: SafetyConfig {
-                arm: ArmLimits {
-                    max_speed: [self.max_joint_speed; 6],
-                    ..ArmLimits::default()
+                arm: JointLimits {
+                    max_velocity: [self.max_joint_speed; 6],
+                    ..limits
                 },
                 neck_max_speed: self.neck_max_speed,
                 min_tool_z: desk_top_z + self.min_tool_z_above_desk,
@@ -226,7 +227,7 @@ mod tests {
             .join("\n");
         let c = RobotConfig::from_toml(&text).unwrap();
         assert_eq!(c, RobotConfig::default());
-        assert_eq!(c.agent(0.72).safety.min_tool_z, 0.73);
+        assert_eq!(c.agent(0.72, JointLimits::UR5).safety.min_tool_z, 0.73);
     }
 
     #[test]

@@ -23,33 +23,13 @@ use kubi_protocol::geometry::{NECK_PITCH_MAX, NECK_PITCH_MIN, NECK_YAW_LIMIT};
 use kubi_protocol::messages::{EStop, EStopAction, Mode, NeckPose, SafetyCounters, faults};
 use nalgebra::Vector3;
 
-/// Joint-space limits of the arm.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ArmLimits {
-    pub min: [f64; 6],
-    pub max: [f64; 6],
-    /// Largest setpoint speed per joint, rad/s.
-    pub max_speed: [f64; 6],
-}
-
-impl Default for ArmLimits {
-    /// The UR5's ±2π range (elbow ±π to keep the arm out of self-collision) and a teleoperation
-    /// speed of 1.5 rad/s (the UR5's own maximum is π rad/s).
-    fn default() -> Self {
-        let tau = std::f64::consts::TAU;
-        let pi = std::f64::consts::PI;
-        ArmLimits {
-            min: [-tau, -tau, -pi, -tau, -tau, -tau],
-            max: [tau, tau, pi, tau, tau, tau],
-            max_speed: [1.5; 6],
-        }
-    }
-}
+pub use crate::kinematics::JointLimits;
 
 /// Configuration of the safety layer.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SafetyConfig {
-    pub arm: ArmLimits,
+    /// Joint position limits and the setpoint speed limit per joint.
+    pub arm: JointLimits,
     /// Largest neck setpoint speed, rad/s (yaw and pitch).
     pub neck_max_speed: f64,
     /// Lowest allowed tool-point height (world z, metres): the desk surface plus a margin.
@@ -61,7 +41,11 @@ pub struct SafetyConfig {
 impl Default for SafetyConfig {
     fn default() -> Self {
         SafetyConfig {
-            arm: ArmLimits::default(),
+            // The UR5's own range, at a teleoperation speed of 1.5 rad/s (the UR5 does π).
+            arm: JointLimits {
+                max_velocity: [1.5; 6],
+                ..JointLimits::UR5
+            },
             neck_max_speed: 3.0,
             min_tool_z: 0.0,
             watchdog_ns: 200_000_000,
@@ -337,7 +321,7 @@ impl Safety {
             let (v, c) = step_towards(
                 self.setpoint.arm[i],
                 self.target.arm[i],
-                self.cfg.arm.max_speed[i] * dt,
+                self.cfg.arm.max_velocity[i] * dt,
             );
             next.arm[i] = v;
             arm_clamped |= c;
@@ -455,7 +439,7 @@ mod tests {
             Verdict::Rejected(Rejection::NonFinite)
         );
         let mut far = arm(0.0);
-        far.arm_joints.as_mut().unwrap()[2] = 4.0; // elbow beyond ±π
+        far.arm_joints.as_mut().unwrap()[2] = 7.0; // beyond ±2π
         assert_eq!(
             s.command(Mode::Teleop, &far, 0),
             Verdict::Rejected(Rejection::JointLimit)

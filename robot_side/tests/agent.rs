@@ -325,7 +325,7 @@ async fn watchdog_estop_and_bad_commands_keep_the_robot_still() {
         .await
         .unwrap();
     let mut beyond = later.joints;
-    beyond[2] = 4.0; // elbow past ±π
+    beyond[2] = 7.0; // elbow past ±2π
     cmd.put(&TeleopCommand {
         arm_joints: Some(beyond),
         ..Default::default()
