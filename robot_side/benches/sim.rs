@@ -54,4 +54,54 @@ fn main() {
         let (p50, p99) = median_ms(t_ms);
         println!("| stereo capture {w}×{h} (2 eyes) | {p50:.1} | {p99:.1} |");
     }
+    drop(sim);
+    loop_jitter(320, 180);
+}
+
+/// The agent paced at 125 Hz on a loopback link with the camera at 30 Hz: the period between
+/// consecutive states as stamped by the loop when it published them (wall clock), and as they
+/// arrived at a subscriber in another session.
+fn loop_jitter(w: u32, h: u32) {
+    use kubi_link::{Delivery, Link, LinkConfig};
+    use kubi_protocol::messages::RobotState;
+    use kubi_robot::agent::{self, AgentConfig, TimeMode};
+    use std::time::Duration;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let sim = Sim::load(kubi_protocol::time::now_ns()).unwrap();
+        let robot = Link::loopback().await.unwrap();
+        let client = Link::open(&LinkConfig::loopback_connect(&robot.locators().await))
+            .await
+            .unwrap();
+        assert!(client.wait_for_peers(1, Duration::from_secs(10)).await);
+        let cfg = AgentConfig {
+            time: TimeMode::Paced,
+            ..AgentConfig::default()
+        };
+        let states = client
+            .subscribe::<RobotState>("kubi/sim/state", Delivery::Fifo(8192))
+            .await
+            .unwrap();
+        let handle = agent::start(cfg, &robot, sim.hardware(SimCameraConfig { width: w, height: h }))
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        states.drain();
+        tokio::time::sleep(Duration::from_secs(10)).await;
+        let got = states.drain();
+        let frames = handle.stats.frames_published.load(std::sync::atomic::Ordering::Relaxed);
+        handle.stop().unwrap();
+        let period = |f: &dyn Fn(&kubi_link::Received<RobotState>) -> u64| {
+            median_ms(got.windows(2).map(|p| (f(&p[1]) as f64 - f(&p[0]) as f64) / 1e6).collect())
+        };
+        let (s50, s99) = period(&|r| r.header.sent_ns);
+        let (r50, r99) = period(&|r| r.recv_ns);
+        println!("| agent loop period at publish, 125 Hz paced, camera {w}×{h} @30 Hz ({} states) | {s50:.3} | {s99:.3} |", got.len());
+        println!("| state inter-arrival at a loopback subscriber | {r50:.3} | {r99:.3} |");
+        println!("(camera published {frames} frames during the run, including warm-up)");
+    });
 }
