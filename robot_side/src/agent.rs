@@ -80,16 +80,20 @@ impl Default for AgentConfig {
     }
 }
 
+/// World pose of the tool point for joint angles `q` (kinematics of this arm and its mount).
+pub type ToolPose = Arc<dyn Fn(&[f64; 6]) -> Isometry3<f64> + Send + Sync>;
+
+/// Builds the camera on the camera thread.
+pub type CameraFactory = Box<dyn FnOnce() -> Result<Box<dyn StereoCamera>, HwError> + Send>;
+
 /// The hardware of one robot, as the loop sees it.
 pub struct Hardware {
     pub arm: Box<dyn Arm>,
     pub gripper: Box<dyn Gripper>,
     pub neck: Box<dyn Neck>,
     pub clock: Box<dyn Clock>,
-    /// Builds the camera on the camera thread.
-    pub camera: Box<dyn FnOnce() -> Result<Box<dyn StereoCamera>, HwError> + Send>,
-    /// World pose of the tool point for joint angles `q` (kinematics of this arm and mount).
-    pub tool_pose: Arc<dyn Fn(&[f64; 6]) -> Isometry3<f64> + Send + Sync>,
+    pub camera: CameraFactory,
+    pub tool_pose: ToolPose,
 }
 
 impl std::fmt::Debug for Hardware {
@@ -250,7 +254,7 @@ struct Control {
     gripper: Box<dyn Gripper>,
     neck: Box<dyn Neck>,
     clock: Box<dyn Clock>,
-    tool_pose: Arc<dyn Fn(&[f64; 6]) -> Isometry3<f64> + Send + Sync>,
+    tool_pose: ToolPose,
     inputs: Inputs,
     state_pub: Publisher<RobotState>,
     trigger_tx: flume::Sender<u64>,
@@ -396,7 +400,7 @@ impl Control {
 }
 
 fn camera_loop(
-    factory: Box<dyn FnOnce() -> Result<Box<dyn StereoCamera>, HwError> + Send>,
+    factory: CameraFactory,
     codec: JpegCodec,
     publisher: Publisher<StereoFrame>,
     triggers: flume::Receiver<u64>,

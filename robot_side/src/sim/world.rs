@@ -216,10 +216,10 @@ impl SimWorld {
 
     /// Set the arm's joints (and its actuator targets) directly, at rest: for initial poses.
     pub fn set_arm(&mut self, q: &[f64; 6]) {
-        for i in 0..6 {
-            self.data.qpos_mut()[self.ids.arm_qpos[i]] = q[i];
+        for (i, &v) in q.iter().enumerate() {
+            self.data.qpos_mut()[self.ids.arm_qpos[i]] = v;
             self.data.qvel_mut()[self.ids.arm_dof[i]] = 0.0;
-            self.data.ctrl_mut()[self.ids.arm_act[i]] = q[i];
+            self.data.ctrl_mut()[self.ids.arm_act[i]] = v;
         }
         self.data.forward();
     }
@@ -398,8 +398,8 @@ impl Arm for SimArm {
         let mut w = self.0.world();
         let ids = w.ids.arm_act;
         let ctrl = w.data.ctrl_mut();
-        for i in 0..6 {
-            ctrl[ids[i]] = q[i];
+        for (id, v) in ids.iter().zip(q) {
+            ctrl[*id] = *v;
         }
         Ok(())
     }
