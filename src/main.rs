@@ -21,8 +21,9 @@ Built so far:
   link          typed Zenoh link (loopback peers, per-kind QoS, drop counters, queries, liveliness)
   robot         robot agent, safety layer, MuJoCo simulated robot (`kubi robot --sim`);
                 real UR5 / Dynamixel / UVC drivers are not built yet
+  operator      scripted expert operator (used by `kubi demo`)
 Not built yet (arrive with their issues; no subcommand pretends otherwise):
-  operator      decoupled-projection HMD view, tracking, scripted expert (`kubi operator`)
+  operator      decoupled-projection HMD view, OpenXR/mouse tracking, leader arm (`kubi operator`)
   record        MCAP recording, replay, dataset tools                    (`kubi record|replay|dataset`)
   models        training, ONNX export, inference server, policy runs    (`kubi serve|collect|run`)";
 
@@ -35,10 +36,33 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// The main job. Until the simulated robot and operator exist, it checks the link: two
-    /// Zenoh sessions on loopback exchange real 1280×720 stereo frames, and it prints latency and
-    /// what is built and what is not.
+    /// The main job: in one process on loopback Zenoh, the simulated robot (paced, real time)
+    /// and the scripted expert operator teleoperate one pick-and-place with active neck motion.
+    /// Prints the outcome, rates and camera-to-operator latency; writes the frames the operator
+    /// received as PNGs. (The decoupled-projection HMD renderer is not built yet: the PNGs are
+    /// the camera views the operator received, not HMD frames.)
     Demo {
+        /// Grid position of the apple (0..44; 0–3 are out of view at the neck's rest pose).
+        #[arg(long, default_value_t = 2)]
+        position: usize,
+        /// Keep the neck at rest (the paper's no-neck baseline).
+        #[arg(long)]
+        no_neck: bool,
+        /// Per-eye camera size (this 2-core machine renders 320×180 stereo at 30 Hz).
+        #[arg(long, default_value_t = 320)]
+        width: u32,
+        #[arg(long, default_value_t = 180)]
+        height: u32,
+        /// Folder for the frames the operator saw.
+        #[arg(long, default_value = "out/demo")]
+        out: std::path::PathBuf,
+        /// Give up after this many seconds.
+        #[arg(long, default_value_t = 90.0)]
+        timeout: f64,
+    },
+    /// Quick self-test of the link: two Zenoh sessions on loopback exchange real 1280×720
+    /// stereo frames; prints the latency.
+    LinkCheck {
         /// Number of frames to exchange.
         #[arg(long, default_value_t = 90)]
         frames: usize,
@@ -78,7 +102,22 @@ fn main() -> Result<()> {
         .build()
         .context("starting the tokio runtime")?;
     match cli.command {
-        Command::Demo { frames } => rt.block_on(demo(frames)),
+        Command::Demo {
+            position,
+            no_neck,
+            width,
+            height,
+            out,
+            timeout,
+        } => rt.block_on(demo(DemoArgs {
+            position,
+            no_neck,
+            width,
+            height,
+            out,
+            timeout,
+        })),
+        Command::LinkCheck { frames } => rt.block_on(link_check(frames)),
         Command::Robot {
             sim,
             paced: _,
@@ -161,8 +200,184 @@ async fn robot(
     Ok(())
 }
 
-async fn demo(frames: usize) -> Result<()> {
-    println!("kubi demo: the simulated pick-and-place is not built yet.\n{STATUS}\n");
+struct DemoArgs {
+    position: usize,
+    no_neck: bool,
+    width: u32,
+    height: u32,
+    out: std::path::PathBuf,
+    timeout: f64,
+}
+
+async fn demo(a: DemoArgs) -> Result<()> {
+    use kubi_operator::expert::{ExpertConfig, NeckMode};
+    use kubi_robot::scene;
+    let cell = *scene::GRID
+        .get(a.position)
+        .with_context(|| format!("--position must be below {}", scene::GRID.len()))?;
+    let out_of_view = scene::out_of_view(&scene::NECK_REST).contains(&a.position);
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    println!(
+        "kubi demo: simulated robot + scripted expert over loopback Zenoh; apple at grid {} \
+         (row {}, column {}: {} at the rest pose), neck {}, camera {}×{} per eye.",
+        a.position,
+        cell.row,
+        cell.column,
+        if out_of_view {
+            "OUT of view"
+        } else {
+            "in view"
+        },
+        if a.no_neck { "fixed" } else { "active" },
+        a.width,
+        a.height
+    );
+
+    let sim = kubi_robot::sim::Sim::load(now_ns())?;
+    let apple0 = cell.apple_centre();
+    sim.world().set_apple(apple0);
+    let robot_link = Link::loopback()
+        .await
+        .context("opening the robot's session")?;
+    let operator_link = Link::open(&LinkConfig::loopback_connect(&robot_link.locators().await))
+        .await
+        .context("opening the operator's session")?;
+    if !operator_link
+        .wait_for_peers(1, Duration::from_secs(10))
+        .await
+    {
+        bail!("the robot and operator sessions did not connect on loopback");
+    }
+    let rcfg = kubi_robot::config::RobotConfig {
+        robot: "demo".to_owned(),
+        width: a.width,
+        height: a.height,
+        ..Default::default()
+    };
+    let agent = kubi_robot::agent::start(
+        rcfg.agent(scene::DESK_TOP_Z, scene::task_limits()?),
+        &robot_link,
+        sim.hardware(kubi_robot::sim::SimCameraConfig {
+            width: a.width,
+            height: a.height,
+        }),
+    )
+    .await?;
+
+    let truth = sim.clone();
+    let apple = move || truth.world().apple_position();
+    let mut saved = 0usize;
+    let mut write_err = None;
+    let out_dir = a.out.clone();
+    let mut on_frame = |f: &kubi_link::Received<StereoFrame>| {
+        // Every 10th frame the operator received, left eye.
+        if !f.header.seq.is_multiple_of(10) || write_err.is_some() {
+            return;
+        }
+        let path = out_dir.join(format!("frame_{:05}_left.png", f.header.seq));
+        match save_png(&path, &f.msg.left_jpeg) {
+            Ok(()) => saved += 1,
+            Err(e) => write_err = Some(e),
+        }
+    };
+    let report = kubi_operator::session::run_scripted(
+        &operator_link,
+        kubi_operator::session::SessionConfig {
+            robot: "demo".to_owned(),
+            expert: ExpertConfig {
+                neck: if a.no_neck {
+                    NeckMode::Fixed
+                } else {
+                    NeckMode::Active
+                },
+                ..Default::default()
+            },
+            ur5: sim.arm_model(),
+            rate_hz: 50.0,
+            timeout: Duration::from_secs_f64(a.timeout),
+        },
+        &apple,
+        &mut on_frame,
+    )
+    .await?;
+    if let Some(e) = write_err {
+        return Err(e.context("writing the operator's frames"));
+    }
+    let stats = &agent.stats;
+    let state_count = stats
+        .states_published
+        .load(std::sync::atomic::Ordering::Relaxed);
+    let frame_count = stats
+        .frames_published
+        .load(std::sync::atomic::Ordering::Relaxed);
+    agent.stop()?;
+
+    let apple_end = sim.world().apple_position();
+    let plate = sim.world().plate_position();
+    let off = (apple_end.xy() - plate.xy()).norm();
+    let on_plate = off < scene::PLATE_RADIUS - scene::APPLE_RADIUS * 0.5
+        && apple_end.z > scene::DESK_TOP_Z + scene::APPLE_RADIUS
+        && apple_end.z < scene::DESK_TOP_Z + scene::PLATE_THICKNESS + 2.5 * scene::APPLE_RADIUS;
+    let secs = report.duration_s;
+    println!(
+        "outcome: apple {} (centre {:.3} m from the plate's centre, z {:.3} m; started at {:.3}, {:.3})",
+        if on_plate {
+            "ON THE PLATE"
+        } else {
+            "NOT on the plate"
+        },
+        off,
+        apple_end.z,
+        apple0.x,
+        apple0.y
+    );
+    println!(
+        "robot: {state_count} states ({:.1} Hz), {frame_count} stereo frames ({:.1} Hz) published",
+        state_count as f64 / secs,
+        frame_count as f64 / secs
+    );
+    println!(
+        "operator: {} frames received ({:.1} Hz; {} superseded by newer, {} missed), {} commands sent ({:.1} Hz) in {:.1} s",
+        report.frames,
+        report.frames as f64 / secs,
+        report.frames_superseded,
+        report.frames_missed,
+        report.commands,
+        report.commands as f64 / secs,
+        secs
+    );
+    println!(
+        "camera-to-operator latency (exposure stamp → frame received, before any HMD rendering): p50 {:.1} ms, p99 {:.1} ms",
+        report.frame_latency_ms.0, report.frame_latency_ms.1
+    );
+    println!(
+        "operator's view: {saved} PNGs (left eye, every 10th frame) in {}",
+        a.out.display()
+    );
+    println!(
+        "not built yet: the decoupled-projection HMD renderer, so no camera-to-photon number."
+    );
+    if !report.finished {
+        bail!("the expert did not finish within {} s", a.timeout);
+    }
+    if !on_plate {
+        bail!("the apple did not end on the plate");
+    }
+    Ok(())
+}
+
+fn save_png(path: &std::path::Path, jpeg: &[u8]) -> Result<()> {
+    let img = JpegCodec::decode_rgb(jpeg, Default::default())?;
+    let file =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), img.width, img.height);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    enc.write_header()?.write_image_data(&img.data)?;
+    Ok(())
+}
+
+async fn link_check(frames: usize) -> Result<()> {
     println!("Link check: two Zenoh peers on tcp/127.0.0.1, multicast scouting off.");
     let robot = Link::loopback()
         .await

@@ -6,8 +6,9 @@
 //!
 //! Must not: talk to the robot's hardware (it only speaks the protocol over the link).
 //!
-//! Status: the scripted expert is built. **Not built yet**: the decoupled-projection renderer
+//! Status: the scripted expert and its session runner ([`session`]) are built. **Not built yet**: the decoupled-projection renderer
 //! (wgpu: headless, window, OpenXR), the OpenXR / mouse head and eye sources, the Dynamixel
 //! leader arm, and the recorder.
 
 pub mod expert;
+pub mod session;
