@@ -1,1 +1,1039 @@
-//! JPEG stereo codec (being written)
+//! JPEG stereo codec for the camera stream.
+//!
+//! The robot encodes each eye of the ZED Mini (1280×720 RGB8, 30 Hz) as its own baseline JPEG
+//! (4:2:0 chroma subsampling, quality 80 by default); the operator decodes them.
+//!
+//! Backends, chosen by measurement (numbers in `docs/benchmarks.md`, section "JPEG codec",
+//! from `benches/jpeg.rs`, which compares all candidates in one run on a synthetic scene):
+//!
+//! - **Encoding: libjpeg-turbo** through the `turbojpeg` crate (system `libturbojpeg` ≥ 2.0,
+//!   found with pkg-config). The pure-Rust `jpeg-encoder` 0.7 (AVX2) was 3.8–4.1× slower with
+//!   the same box-filtered 4:2:0 chroma, 2.9–3.2× with its nearest-sample chroma (which costs
+//!   0.5 dB PSNR): outside the 2× budget. It also has SIMD only for x86 AVX2, none for ARM.
+//! - **Decoding: `zune-jpeg` 0.5** (pure Rust), 1.1–1.3× the time of libjpeg-turbo, within
+//!   budget, so the untrusted bytes that arrive over the network are parsed by memory-safe
+//!   code. (0.4.21 panicked on corrupted sampling factors and scan data; 0.5.15 did not.)
+//!
+//! Decoding treats its input as untrusted: [`peek_dimensions`] walks the marker segments up to
+//! the frame header (SOF) without allocating, [`JpegCodec::decode_rgb`] rejects a header that
+//! claims more than its [`DecodeLimits`] before any pixel buffer is allocated, runs `zune-jpeg`
+//! in strict mode and requires the stream to end with an EOI marker, so a truncated frame is an
+//! error rather than a partly grey picture.
+
+use turbojpeg::{Compressor, Image, PixelFormat, Subsamp};
+use zune_jpeg::JpegDecoder;
+use zune_jpeg::zune_core::bytestream::ZCursor;
+use zune_jpeg::zune_core::colorspace::ColorSpace;
+use zune_jpeg::zune_core::options::DecoderOptions;
+
+/// Default JPEG quality of the camera stream.
+pub const DEFAULT_QUALITY: u8 = 80;
+
+/// Largest width or height a JPEG header can describe (the SOF fields are 16-bit).
+pub const MAX_JPEG_DIMENSION: u32 = u16::MAX as u32;
+
+/// Largest width or height the encoder accepts (libjpeg's `JPEG_MAX_DIMENSION`).
+pub const MAX_ENCODE_DIMENSION: u32 = 65_500;
+
+/// Errors of the JPEG codec. Every failure on bad input is one of these, never a panic.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum JpegError {
+    /// Quality outside `1..=100`.
+    #[error("JPEG quality must be in 1..=100, got {0}")]
+    BadQuality(u8),
+    /// Width or height is zero or too large (above 65500 to encode, 65535 in a header), or
+    /// `width * height * 3` overflows `usize`.
+    #[error("bad image dimensions {width}x{height}")]
+    BadDimensions {
+        /// Requested or claimed width.
+        width: u32,
+        /// Requested or claimed height.
+        height: u32,
+    },
+    /// The RGB buffer is not exactly `width * height * 3` bytes.
+    #[error("RGB buffer has {got} bytes, expected {expected} (width * height * 3)")]
+    BufferSize {
+        /// `width * height * 3`.
+        expected: usize,
+        /// Actual buffer length.
+        got: usize,
+    },
+    /// The JPEG header claims a size above the caller's [`DecodeLimits`].
+    #[error("JPEG claims {width}x{height}, over the decode limit {max_width}x{max_height}")]
+    TooLarge {
+        /// Width claimed by the frame header.
+        width: u32,
+        /// Height claimed by the frame header.
+        height: u32,
+        /// Limit in force.
+        max_width: u32,
+        /// Limit in force.
+        max_height: u32,
+    },
+    /// Zero-length input.
+    #[error("empty JPEG input")]
+    Empty,
+    /// The input does not start with the SOI marker `FF D8`.
+    #[error("not a JPEG: missing start-of-image marker")]
+    NotJpeg,
+    /// The input ends before the frame header, or the stream does not end with EOI `FF D9`.
+    #[error("truncated JPEG: {0}")]
+    Truncated(&'static str),
+    /// The encoder failed.
+    #[error("JPEG encode failed: {0}")]
+    Encode(String),
+    /// The input is malformed or uses a feature the decoder does not support.
+    #[error("JPEG decode failed: {0}")]
+    Decode(String),
+}
+
+/// Limits applied to a JPEG's claimed size before decoding it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DecodeLimits {
+    /// Largest accepted width in pixels.
+    pub max_width: u32,
+    /// Largest accepted height in pixels.
+    pub max_height: u32,
+}
+
+impl Default for DecodeLimits {
+    /// 4096 × 4096 (48 MiB of RGB8 at most).
+    fn default() -> Self {
+        Self {
+            max_width: 4096,
+            max_height: 4096,
+        }
+    }
+}
+
+impl DecodeLimits {
+    fn check(self, width: u32, height: u32) -> Result<(), JpegError> {
+        if width > self.max_width || height > self.max_height {
+            return Err(JpegError::TooLarge {
+                width,
+                height,
+                max_width: self.max_width,
+                max_height: self.max_height,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// A decoded image: row-major RGB8, `data.len() == width * height * 3`.
+#[derive(Clone, PartialEq, Eq)]
+pub struct RgbImage {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Row-major RGB8 pixels, no row padding.
+    pub data: Vec<u8>,
+}
+
+impl std::fmt::Debug for RgbImage {
+    // Not derived: a derived Debug would print megabytes of pixels in a failed assertion.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RgbImage")
+            .field("width", &self.width)
+            .field("height", &self.height)
+            .field("data", &format_args!("[{} bytes]", self.data.len()))
+            .finish()
+    }
+}
+
+/// Baseline JPEG encoder/decoder for RGB8 frames, 4:2:0 chroma subsampling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct JpegCodec {
+    quality: u8,
+}
+
+impl Default for JpegCodec {
+    /// Quality [`DEFAULT_QUALITY`] (80).
+    fn default() -> Self {
+        Self {
+            quality: DEFAULT_QUALITY,
+        }
+    }
+}
+
+/// `width * height * 3`, checking that both dimensions fit a JPEG and the product fits `usize`.
+fn rgb_len(width: u32, height: u32) -> Result<usize, JpegError> {
+    let bad = JpegError::BadDimensions { width, height };
+    if width == 0 || height == 0 || width > MAX_JPEG_DIMENSION || height > MAX_JPEG_DIMENSION {
+        return Err(bad);
+    }
+    let w = usize::try_from(width).map_err(|_| bad.clone())?;
+    let h = usize::try_from(height).map_err(|_| bad.clone())?;
+    w.checked_mul(h).and_then(|n| n.checked_mul(3)).ok_or(bad)
+}
+
+/// Checks an encoder input and returns its size as `usize`.
+fn check_rgb(rgb: &[u8], width: u32, height: u32) -> Result<(usize, usize), JpegError> {
+    if width > MAX_ENCODE_DIMENSION || height > MAX_ENCODE_DIMENSION {
+        return Err(JpegError::BadDimensions { width, height });
+    }
+    let expected = rgb_len(width, height)?;
+    if rgb.len() != expected {
+        return Err(JpegError::BufferSize {
+            expected,
+            got: rgb.len(),
+        });
+    }
+    let bad = || JpegError::BadDimensions { width, height };
+    Ok((
+        usize::try_from(width).map_err(|_| bad())?,
+        usize::try_from(height).map_err(|_| bad())?,
+    ))
+}
+
+impl JpegCodec {
+    /// A codec encoding at `quality` (`1..=100`).
+    pub fn new(quality: u8) -> Result<Self, JpegError> {
+        if !(1..=100).contains(&quality) {
+            return Err(JpegError::BadQuality(quality));
+        }
+        Ok(Self { quality })
+    }
+
+    /// The encoding quality.
+    pub fn quality(&self) -> u8 {
+        self.quality
+    }
+
+    /// Encodes one row-major RGB8 image (`rgb.len() == width * height * 3`) as a baseline
+    /// JFIF JPEG with 4:2:0 chroma subsampling (libjpeg-turbo, accurate integer DCT).
+    pub fn encode_rgb(&self, rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>, JpegError> {
+        let (w, h) = check_rgb(rgb, width, height)?;
+        self.encode_checked(rgb, w, h)
+    }
+
+    fn encode_checked(
+        &self,
+        rgb: &[u8],
+        width: usize,
+        height: usize,
+    ) -> Result<Vec<u8>, JpegError> {
+        let encode_error = |e: turbojpeg::Error| JpegError::Encode(e.to_string());
+        // A fresh handle per call costs well under a microsecond (measured), against
+        // milliseconds per frame, and keeps the codec `Copy` and free of shared state.
+        let mut compressor = Compressor::new().map_err(encode_error)?;
+        compressor.set_quality(i32::from(self.quality));
+        compressor.set_subsamp(Subsamp::Sub2x2);
+        let image = Image {
+            pixels: rgb,
+            width,
+            pitch: width * 3,
+            height,
+            format: PixelFormat::RGB,
+        };
+        // turbojpeg asserts (panics) on an inconsistent image; check_rgb made it consistent.
+        compressor.compress_to_vec(image).map_err(encode_error)
+    }
+
+    /// Encodes the two eyes of a stereo frame (same size) and returns `(left, right)`.
+    ///
+    /// The right eye is encoded on a second thread while the calling thread encodes the
+    /// left one. Measured on the 2-core bench machine (`docs/benchmarks.md`): with the
+    /// second core free this takes 0.56–0.64× the time of two sequential
+    /// [`encode_rgb`](Self::encode_rgb) calls (lower frame latency); with both cores already
+    /// busy it was 5–16 % slower. The output is identical either way.
+    pub fn encode_stereo(
+        &self,
+        left: &[u8],
+        right: &[u8],
+        width: u32,
+        height: u32,
+    ) -> Result<(Vec<u8>, Vec<u8>), JpegError> {
+        // Validate both eyes before starting any work, so errors do not depend on scheduling.
+        let (w, h) = check_rgb(left, width, height)?;
+        check_rgb(right, width, height)?;
+        std::thread::scope(|s| {
+            let right_job = s.spawn(|| self.encode_checked(right, w, h));
+            let left_jpeg = self.encode_checked(left, w, h);
+            let right_jpeg = match right_job.join() {
+                Ok(result) => result,
+                // A panic in the encoder is a bug, not bad input: propagate it unchanged,
+                // exactly as a sequential call would.
+                Err(payload) => std::panic::resume_unwind(payload),
+            };
+            Ok((left_jpeg?, right_jpeg?))
+        })
+    }
+
+    /// Decodes a JPEG into RGB8.
+    ///
+    /// The frame header is checked against `limits` before anything is allocated. Grayscale
+    /// JPEGs are expanded to RGB. Empty, garbage or truncated input and unsupported JPEG
+    /// variants (12-bit, arithmetic coding, lossless) give a [`JpegError`].
+    pub fn decode_rgb(jpeg: &[u8], limits: DecodeLimits) -> Result<RgbImage, JpegError> {
+        let (width, height) = peek_dimensions(jpeg)?;
+        limits.check(width, height)?;
+        if !jpeg.ends_with(&[0xFF, 0xD9]) {
+            return Err(JpegError::Truncated("stream does not end with EOI"));
+        }
+        let len = rgb_len(width, height)?;
+
+        let to_usize = |v: u32| usize::try_from(v).unwrap_or(usize::MAX);
+        let options = DecoderOptions::default()
+            // Backstop in case zune-jpeg reads the header differently from `peek_dimensions`.
+            .set_max_width(to_usize(limits.max_width))
+            .set_max_height(to_usize(limits.max_height))
+            .set_strict_mode(true)
+            .jpeg_set_out_colorspace(ColorSpace::RGB);
+        let mut decoder = JpegDecoder::new_with_options(ZCursor::new(jpeg), options);
+        decoder.decode_headers().map_err(decode_error)?;
+
+        let dims = decoder
+            .dimensions()
+            .ok_or_else(|| JpegError::Decode("no frame header".into()))?;
+        if dims != (to_usize(width), to_usize(height)) {
+            return Err(JpegError::Decode(format!(
+                "frame header mismatch: {width}x{height} at the first SOF, decoder read {}x{}",
+                dims.0, dims.1
+            )));
+        }
+
+        let gray = decoder.output_colorspace() == Some(ColorSpace::Luma);
+        let out_len = if gray { len / 3 } else { len };
+        if decoder.output_buffer_size() != Some(out_len) {
+            return Err(JpegError::Decode(format!(
+                "unsupported output colour space {:?}",
+                decoder.output_colorspace()
+            )));
+        }
+        let mut data = vec![0u8; out_len];
+        decoder.decode_into(&mut data).map_err(decode_error)?;
+        if gray {
+            data = data.iter().flat_map(|&l| [l, l, l]).collect();
+        }
+        Ok(RgbImage {
+            width,
+            height,
+            data,
+        })
+    }
+}
+
+fn decode_error(e: zune_jpeg::errors::DecodeErrors) -> JpegError {
+    JpegError::Decode(e.to_string())
+}
+
+/// Width and height from a JPEG's frame header (SOF), without decoding or allocating.
+///
+/// Walks the marker segments from SOI to the first SOF marker. Errors: [`JpegError::Empty`],
+/// [`JpegError::NotJpeg`], [`JpegError::Truncated`] if the input ends before the frame header,
+/// [`JpegError::BadDimensions`] for a zero width or height (the DNL marker is not supported),
+/// [`JpegError::Decode`] for malformed segments or a scan before the frame header.
+pub fn peek_dimensions(jpeg: &[u8]) -> Result<(u32, u32), JpegError> {
+    if jpeg.is_empty() {
+        return Err(JpegError::Empty);
+    }
+    if !jpeg.starts_with(&[0xFF, 0xD8]) {
+        return Err(JpegError::NotJpeg);
+    }
+    let truncated = JpegError::Truncated("input ends before the frame header");
+    let byte = |i: usize| jpeg.get(i).copied().ok_or_else(|| truncated.clone());
+    let be16 = |i: usize| Ok::<_, JpegError>(u16::from_be_bytes([byte(i)?, byte(i + 1)?]));
+
+    let mut i = 2;
+    loop {
+        if byte(i)? != 0xFF {
+            return Err(JpegError::Decode(format!(
+                "expected a marker at offset {i}"
+            )));
+        }
+        // Any number of 0xFF fill bytes may precede a marker code.
+        while byte(i)? == 0xFF {
+            i += 1;
+        }
+        let marker = byte(i)?;
+        i += 1;
+        match marker {
+            // Start of frame, all coding processes (C4 = DHT, C8 = JPG, CC = DAC are not SOF).
+            0xC0..=0xCF if !matches!(marker, 0xC4 | 0xC8 | 0xCC) => {
+                let length = be16(i)?;
+                if length < 8 {
+                    return Err(JpegError::Decode(format!(
+                        "frame header length {length} < 8"
+                    )));
+                }
+                let height = u32::from(be16(i + 3)?);
+                let width = u32::from(be16(i + 5)?);
+                if width == 0 || height == 0 {
+                    return Err(JpegError::BadDimensions { width, height });
+                }
+                return Ok((width, height));
+            }
+            // Stand-alone markers without a length field: TEM, RST0..RST7.
+            0x01 | 0xD0..=0xD7 => {}
+            0xD8 => return Err(JpegError::Decode("second start-of-image marker".into())),
+            0xD9 => return Err(JpegError::Decode("end of image before frame header".into())),
+            0xDA => return Err(JpegError::Decode("scan before frame header".into())),
+            0x00 => return Err(JpegError::Decode(format!("invalid marker at offset {i}"))),
+            // Every other marker carries a segment whose length includes its own two bytes.
+            _ => {
+                let length = usize::from(be16(i)?);
+                if length < 2 {
+                    return Err(JpegError::Decode(format!(
+                        "segment length {length} < 2 at offset {i}"
+                    )));
+                }
+                i += length;
+            }
+        }
+    }
+}
+
+/// Deterministic synthetic camera images for tests and benches (not part of the API).
+///
+/// The scene is a procedurally drawn desk: a lit wall with a soft window patch, a wood-grain
+/// desk top in perspective, a folded blue woven cloth, a book with sharp edges and text-like
+/// marks, a shaded apple with a highlight, stem and soft shadow, and per-pixel sensor noise.
+/// It has the mix of smooth gradients, hard edges, fine texture and noise that camera
+/// frames have, so JPEG timings and sizes are representative (flat colour is unrealistically
+/// cheap, pure noise unrealistically expensive).
+#[doc(hidden)]
+pub mod testimage {
+    /// The desk scene as row-major RGB8, any size (layout scales with the image).
+    pub fn desk_scene(width: u32, height: u32) -> Vec<u8> {
+        render(width, height, 0.0, 1)
+    }
+
+    /// A stereo pair of the desk scene: the right eye sees each layer shifted by a
+    /// depth-dependent disparity (far wall least, apple most) and has its own sensor noise.
+    pub fn stereo_pair(width: u32, height: u32) -> (Vec<u8>, Vec<u8>) {
+        (render(width, height, 0.0, 1), render(width, height, 1.0, 2))
+    }
+
+    /// Peak signal-to-noise ratio in dB between two equally long 8-bit buffers
+    /// (`f64::INFINITY` when identical). Panics if the lengths differ: a test helper.
+    pub fn psnr(a: &[u8], b: &[u8]) -> f64 {
+        assert_eq!(a.len(), b.len(), "psnr: buffers differ in length");
+        let sse: f64 = a
+            .iter()
+            .zip(b)
+            .map(|(&x, &y)| {
+                let d = f64::from(x) - f64::from(y);
+                d * d
+            })
+            .sum();
+        if sse == 0.0 {
+            return f64::INFINITY;
+        }
+        let mse = sse / a.len() as f64;
+        10.0 * (255.0 * 255.0 / mse).log10()
+    }
+
+    fn hash(x: i32, y: i32, seed: u32) -> u32 {
+        let mut h = (x as u32).wrapping_mul(0x8da6_b343)
+            ^ (y as u32).wrapping_mul(0xd816_3841)
+            ^ seed.wrapping_mul(0xcb1a_b31f);
+        h ^= h >> 13;
+        h = h.wrapping_mul(0x5bd1_e995);
+        h ^= h >> 15;
+        h
+    }
+
+    fn unit(h: u32) -> f32 {
+        (h >> 8) as f32 / (1u32 << 24) as f32
+    }
+
+    /// Smooth value noise in `[0, 1]`.
+    fn value_noise(x: f32, y: f32, seed: u32) -> f32 {
+        let (xf, yf) = (x.floor(), y.floor());
+        let (xi, yi) = (xf as i32, yf as i32);
+        let smooth = |t: f32| t * t * (3.0 - 2.0 * t);
+        let (tx, ty) = (smooth(x - xf), smooth(y - yf));
+        let c = |dx, dy| unit(hash(xi + dx, yi + dy, seed));
+        let top = c(0, 0) + (c(1, 0) - c(0, 0)) * tx;
+        let bottom = c(0, 1) + (c(1, 1) - c(0, 1)) * tx;
+        top + (bottom - top) * ty
+    }
+
+    /// Fractal value noise in about `[0, 1]`.
+    fn fbm(x: f32, y: f32, seed: u32) -> f32 {
+        let (mut sum, mut amp, mut freq) = (0.0, 0.5, 1.0);
+        for octave in 0..4 {
+            sum += amp * value_noise(x * freq, y * freq, seed + octave);
+            amp *= 0.5;
+            freq *= 2.0;
+        }
+        sum / 0.9375
+    }
+
+    fn smoothstep(e0: f32, e1: f32, x: f32) -> f32 {
+        let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
+        t * t * (3.0 - 2.0 * t)
+    }
+
+    fn mix(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
+        [
+            a[0] + (b[0] - a[0]) * t,
+            a[1] + (b[1] - a[1]) * t,
+            a[2] + (b[2] - a[2]) * t,
+        ]
+    }
+
+    fn scale(c: [f32; 3], k: f32) -> [f32; 3] {
+        [c[0] * k, c[1] * k, c[2] * k]
+    }
+
+    const HORIZON: f32 = 0.42;
+
+    /// `eye` is 0 for the left camera and 1 for the right; `noise_seed` picks the sensor noise.
+    fn render(width: u32, height: u32, eye: f32, noise_seed: u32) -> Vec<u8> {
+        let mut out = Vec::with_capacity(width as usize * height as usize * 3);
+        let aspect = width as f32 / height.max(1) as f32;
+        for y in 0..height {
+            for x in 0..width {
+                // Pixel centres in [0, 1); `ax` is the x coordinate in height units.
+                let u = (x as f32 + 0.5) / width as f32;
+                let v = (y as f32 + 0.5) / height as f32;
+                let rgb = scene(u, v, aspect, eye, x, y);
+                let n = hash(x as i32, y as i32, 0x5eed ^ noise_seed);
+                for (c, &value) in rgb.iter().enumerate() {
+                    // Triangular sensor noise of about ±5 levels, independent per channel.
+                    let a = unit(n.rotate_left(8 * c as u32));
+                    let b = unit(n.rotate_left(8 * c as u32 + 4).wrapping_mul(0x9e37_79b9));
+                    let noisy = value + (a + b - 1.0) * 5.0;
+                    out.push(noisy.round().clamp(0.0, 255.0) as u8);
+                }
+            }
+        }
+        out
+    }
+
+    fn scene(u: f32, v: f32, aspect: f32, eye: f32, px: u32, py: u32) -> [f32; 3] {
+        if v < HORIZON {
+            wall(u + eye * 0.004, v, aspect)
+        } else {
+            desk_layer(u, v, aspect, eye, px, py)
+        }
+    }
+
+    fn wall(u: f32, v: f32, aspect: f32) -> [f32; 3] {
+        let top = [205.0, 196.0, 178.0];
+        let low = [150.0, 140.0, 124.0];
+        let mut c = mix(top, low, v / HORIZON);
+        // Plaster blotches.
+        let blotch = fbm(u * aspect * 5.0, v * 5.0, 11) - 0.5;
+        c = scale(c, 1.0 + blotch * 0.12);
+        // Soft window light patch.
+        let wx = smoothstep(0.12, 0.16, u) * (1.0 - smoothstep(0.34, 0.38, u));
+        let wy = smoothstep(0.04, 0.08, v) * (1.0 - smoothstep(0.30, 0.34, v));
+        c = mix(c, [240.0, 238.0, 228.0], wx * wy * 0.7);
+        // Window mullion: thin hard-edged dark bar.
+        if wx * wy > 0.5 && (u - 0.25).abs() < 0.003 {
+            c = scale(c, 0.55);
+        }
+        // Shadow under the desk edge.
+        scale(c, 1.0 - 0.25 * smoothstep(HORIZON - 0.05, HORIZON, v))
+    }
+
+    fn desk_layer(u: f32, v: f32, aspect: f32, eye: f32, px: u32, py: u32) -> [f32; 3] {
+        // Nearer rows (bottom) have larger disparity.
+        let depth_t = (v - HORIZON) / (1.0 - HORIZON);
+        let ud = u + eye * (0.008 + 0.02 * depth_t);
+        // Perspective-ish desk coordinates.
+        let z = 1.0 / (v - HORIZON + 0.08);
+        let (dx, dz) = ((ud - 0.5) * z * aspect, z);
+        let grain = fbm(dx * 0.6, dz * 3.0, 21);
+        let rings = (dx * 9.0 + grain * 7.0).sin() * 0.5 + 0.5;
+        let mut c = mix(
+            [118.0, 76.0, 44.0],
+            [168.0, 118.0, 72.0],
+            rings * 0.8 + grain * 0.2,
+        );
+        // Dark desk front edge line, a hard edge.
+        if (v - HORIZON).abs() < 0.006 {
+            c = [60.0, 40.0, 26.0];
+        }
+        // Lighting falls off towards the front.
+        c = scale(c, 1.05 - 0.25 * depth_t);
+
+        let ax = ud * aspect;
+        // Apple shadow on the desk (soft ellipse, offset down-right).
+        let (acx, acy, ar) = (0.55 * aspect, 0.66, 0.11);
+        let (sx, sy) = (
+            (ax - acx - 0.05) / (ar * 1.3),
+            (v - acy - 0.08) / (ar * 0.45),
+        );
+        let shadow = 1.0 - smoothstep(0.6, 1.1, (sx * sx + sy * sy).sqrt());
+        c = scale(c, 1.0 - 0.45 * shadow);
+
+        c = cloth(ud, v, aspect, px, py, c);
+        c = book(ud, v, aspect, c);
+        apple(u + eye * 0.035, v, aspect, acx, acy, ar, c)
+    }
+
+    fn cloth(u: f32, v: f32, aspect: f32, px: u32, py: u32, under: [f32; 3]) -> [f32; 3] {
+        // A skewed quadrilateral: x range shifts with v.
+        let left = 0.06 + (v - 0.55) * 0.15;
+        let right = 0.40 + (v - 0.55) * 0.25;
+        if !(0.55..=0.97).contains(&v) || u < left || u > right {
+            return under;
+        }
+        // Soft-ish edge mask (about one pixel of anti-aliasing at 720p).
+        let edge = smoothstep(0.0, 0.002, u - left)
+            * smoothstep(0.0, 0.002, right - u)
+            * smoothstep(0.0, 0.003, v - 0.55)
+            * smoothstep(0.0, 0.003, 0.97 - v);
+        let ax = u * aspect;
+        // Folds: low-frequency shading along a diagonal, perturbed by noise.
+        let fold = ((ax + v) * 28.0 + fbm(ax * 3.0, v * 3.0, 31) * 5.0).sin();
+        let shade = 0.78 + 0.22 * fold;
+        // Weave: alternating warp and weft every 2 px (in pixel space, like real fabric
+        // seen up close), slightly irregular.
+        let warp = ((px / 2) + (py / 2)) & 1 == 0;
+        let jitter = unit(hash(px as i32 / 2, py as i32 / 2, 41)) * 0.1;
+        let base = if warp {
+            [52.0, 78.0, 150.0]
+        } else {
+            [70.0, 98.0, 172.0]
+        };
+        let c = scale(base, shade * (0.95 + jitter));
+        mix(under, c, edge)
+    }
+
+    fn book(u: f32, v: f32, aspect: f32, under: [f32; 3]) -> [f32; 3] {
+        let (x0, x1, y0, y1) = (0.66, 0.90, 0.50, 0.64);
+        let spine = 0.025;
+        if u < x0 || u > x1 || v < y0 || v > y1 + spine {
+            return under;
+        }
+        if v > y1 {
+            // Front face of the pages: pale with thin horizontal lines.
+            let line = ((v - y1) * 900.0).sin() > 0.6;
+            return if line {
+                [190.0, 184.0, 170.0]
+            } else {
+                [228.0, 224.0, 212.0]
+            };
+        }
+        // Cover: deep red with a gradient, a title block of text-like marks.
+        let t = (u - x0) / (x1 - x0);
+        let mut c = mix([120.0, 22.0, 30.0], [160.0, 40.0, 44.0], t);
+        let (cx, cy) = ((u - x0) * aspect * 180.0, (v - y0) * 180.0);
+        let (col, row) = (cx.floor() as i32, cy.floor() as i32);
+        let in_block = (3..=22).contains(&col) && (4..=14).contains(&row) && row % 3 != 0;
+        // Four cells in five carry a mark (`is_multiple_of` is newer than the MSRV, 1.85).
+        let blank = hash(col, row, 51) % 5;
+        if in_block && blank != 0 {
+            let (fx, fy) = (cx - col as f32, cy - row as f32);
+            if fx > 0.15 && fx < 0.8 && fy > 0.1 && fy < 0.9 {
+                c = [236.0, 210.0, 120.0];
+            }
+        }
+        c
+    }
+
+    fn apple(u: f32, v: f32, aspect: f32, cx: f32, cy: f32, r: f32, under: [f32; 3]) -> [f32; 3] {
+        let ax = u * aspect;
+        let (dx, dy) = ((ax - cx) / r, (v - cy) / (r * 0.95));
+        let d = (dx * dx + dy * dy).sqrt();
+        // Stem: a short dark-brown slanted bar above the top.
+        let (sx, sy) = (dx - 0.08 - (dy + 1.0) * 0.3, dy + 1.05);
+        if sx.abs() < 0.05 && (-0.25..=0.1).contains(&sy) {
+            return [78.0, 52.0, 30.0];
+        }
+        if d > 1.0 {
+            return under;
+        }
+        // Lambert-ish shading from the top left, plus streaks and a specular highlight.
+        let nz = (1.0 - d * d).max(0.0).sqrt();
+        let light = (-0.45 * dx - 0.55 * dy + 0.7 * nz).max(0.0);
+        let streak = fbm(dx * 2.0, dy * 14.0, 61);
+        let base = mix([150.0, 18.0, 22.0], [205.0, 55.0, 35.0], streak);
+        let base = mix(
+            base,
+            [170.0, 150.0, 40.0],
+            smoothstep(0.55, 0.95, -dy * 0.6 + 0.2),
+        );
+        let mut c = scale(base, 0.25 + 0.85 * light);
+        let (hx, hy) = (dx + 0.35, dy + 0.4);
+        let spec = 1.0 - smoothstep(0.05, 0.2, (hx * hx + hy * hy).sqrt());
+        c = mix(c, [250.0, 245.0, 240.0], spec * 0.85);
+        // Anti-aliased rim.
+        let edge = smoothstep(0.0, 0.015, 1.0 - d);
+        mix(under, c, edge)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::testimage::{desk_scene, psnr, stereo_pair};
+    use super::*;
+    use proptest::prelude::*;
+
+    const W: u32 = 1280;
+    const H: u32 = 720;
+
+    fn small_jpeg() -> Vec<u8> {
+        let rgb = desk_scene(48, 32);
+        JpegCodec::default().encode_rgb(&rgb, 48, 32).unwrap()
+    }
+
+    /// Offset of the first SOF0 marker's segment (after `FF C0`).
+    fn sof0_offset(jpeg: &[u8]) -> usize {
+        jpeg.windows(2).position(|w| w == [0xFF, 0xC0]).unwrap() + 2
+    }
+
+    #[test]
+    fn quality_range() {
+        assert_eq!(JpegCodec::new(0), Err(JpegError::BadQuality(0)));
+        assert_eq!(JpegCodec::new(101), Err(JpegError::BadQuality(101)));
+        assert_eq!(JpegCodec::new(1).unwrap().quality(), 1);
+        assert_eq!(JpegCodec::new(100).unwrap().quality(), 100);
+        assert_eq!(JpegCodec::default().quality(), 80);
+        assert_eq!(
+            DecodeLimits::default(),
+            DecodeLimits {
+                max_width: 4096,
+                max_height: 4096
+            }
+        );
+    }
+
+    #[test]
+    fn scene_is_deterministic_and_textured() {
+        let a = desk_scene(320, 180);
+        assert_eq!(a, desk_scene(320, 180));
+        assert_eq!(a.len(), 320 * 180 * 3);
+        // Not flat: many distinct values and a wide range in every channel.
+        for c in 0..3 {
+            let ch: Vec<u8> = a.iter().skip(c).step_by(3).copied().collect();
+            let (lo, hi) = (*ch.iter().min().unwrap(), *ch.iter().max().unwrap());
+            assert!(hi - lo > 150, "channel {c} range {lo}..{hi}");
+        }
+        let (l, r) = stereo_pair(320, 180);
+        assert_eq!(l, a);
+        assert_ne!(l, r);
+    }
+
+    #[test]
+    fn round_trip_720p_scene() {
+        let rgb = desk_scene(W, H);
+        let jpeg = JpegCodec::default().encode_rgb(&rgb, W, H).unwrap();
+        // A textured frame compresses but not absurdly: guards against a flat test image.
+        assert!(
+            jpeg.len() > 50_000 && jpeg.len() < 600_000,
+            "size {}",
+            jpeg.len()
+        );
+        let img = JpegCodec::decode_rgb(&jpeg, DecodeLimits::default()).unwrap();
+        assert_eq!((img.width, img.height), (W, H));
+        assert_eq!(img.data.len(), rgb.len());
+        let db = psnr(&rgb, &img.data);
+        assert!(db > 30.0, "PSNR {db:.2} dB at q80");
+    }
+
+    #[test]
+    fn quality_orders_size_and_psnr() {
+        let rgb = desk_scene(320, 240);
+        let enc = |q| {
+            JpegCodec::new(q)
+                .unwrap()
+                .encode_rgb(&rgb, 320, 240)
+                .unwrap()
+        };
+        let (lo, hi) = (enc(30), enc(95));
+        assert!(lo.len() < hi.len());
+        let dec = |j: &[u8]| {
+            JpegCodec::decode_rgb(j, DecodeLimits::default())
+                .unwrap()
+                .data
+        };
+        assert!(psnr(&rgb, &dec(&lo)) < psnr(&rgb, &dec(&hi)));
+    }
+
+    #[test]
+    fn odd_and_tiny_sizes() {
+        for (w, h) in [
+            (641, 359),
+            (1, 1),
+            (3, 2),
+            (17, 9),
+            (9, 17),
+            (1, 300),
+            (300, 1),
+        ] {
+            let rgb = desk_scene(w, h);
+            let jpeg = JpegCodec::default().encode_rgb(&rgb, w, h).unwrap();
+            assert_eq!(peek_dimensions(&jpeg).unwrap(), (w, h));
+            let img = JpegCodec::decode_rgb(&jpeg, DecodeLimits::default()).unwrap();
+            assert_eq!((img.width, img.height), (w, h), "{w}x{h}");
+            assert_eq!(img.data.len(), (w * h * 3) as usize);
+            if w * h > 1000 {
+                let db = psnr(&rgb, &img.data);
+                assert!(db > 28.0, "{w}x{h}: PSNR {db:.2}");
+            }
+        }
+    }
+
+    #[test]
+    fn peek_dimensions_agrees_with_encoder() {
+        for (w, h) in [(1280, 720), (641, 359), (8, 8), (65500, 1), (1, 65500)] {
+            let rgb = vec![128u8; (w * h * 3) as usize];
+            let jpeg = JpegCodec::default().encode_rgb(&rgb, w, h).unwrap();
+            assert_eq!(peek_dimensions(&jpeg).unwrap(), (w, h));
+        }
+    }
+
+    #[test]
+    fn wrong_buffer_length_and_bad_dimensions() {
+        let codec = JpegCodec::default();
+        let rgb = desk_scene(64, 48);
+        assert_eq!(
+            codec.encode_rgb(&rgb[..rgb.len() - 1], 64, 48),
+            Err(JpegError::BufferSize {
+                expected: 64 * 48 * 3,
+                got: 64 * 48 * 3 - 1
+            })
+        );
+        let mut long = rgb.clone();
+        long.push(0);
+        assert!(matches!(
+            codec.encode_rgb(&long, 64, 48),
+            Err(JpegError::BufferSize { .. })
+        ));
+        assert!(matches!(
+            codec.encode_rgb(&[], 0, 48),
+            Err(JpegError::BadDimensions { width: 0, .. })
+        ));
+        assert!(matches!(
+            codec.encode_rgb(&[], 64, 0),
+            Err(JpegError::BadDimensions { height: 0, .. })
+        ));
+        assert!(matches!(
+            codec.encode_rgb(&[0; 3 * 70_000], 70_000, 1),
+            Err(JpegError::BadDimensions { .. })
+        ));
+        // libjpeg's limit is 65500, below the 16-bit header field.
+        assert!(matches!(
+            codec.encode_rgb(&[0; 3 * 65_501], 65_501, 1),
+            Err(JpegError::BadDimensions { width: 65_501, .. })
+        ));
+        assert!(matches!(
+            codec.encode_rgb(&[0; 3 * 65_501], 1, 65_501),
+            Err(JpegError::BadDimensions { height: 65_501, .. })
+        ));
+        // Stereo: either eye wrong is an error, before any encoding.
+        assert!(matches!(
+            codec.encode_stereo(&rgb, &rgb[..10], 64, 48),
+            Err(JpegError::BufferSize { got: 10, .. })
+        ));
+        assert!(matches!(
+            codec.encode_stereo(&rgb[..10], &rgb, 64, 48),
+            Err(JpegError::BufferSize { got: 10, .. })
+        ));
+    }
+
+    #[test]
+    fn stereo_matches_mono() {
+        let (l, r) = stereo_pair(320, 180);
+        let codec = JpegCodec::default();
+        let (jl, jr) = codec.encode_stereo(&l, &r, 320, 180).unwrap();
+        assert_eq!(jl, codec.encode_rgb(&l, 320, 180).unwrap());
+        assert_eq!(jr, codec.encode_rgb(&r, 320, 180).unwrap());
+    }
+
+    #[test]
+    fn empty_and_garbage() {
+        let lim = DecodeLimits::default();
+        assert_eq!(JpegCodec::decode_rgb(&[], lim), Err(JpegError::Empty));
+        assert_eq!(peek_dimensions(&[]), Err(JpegError::Empty));
+        assert_eq!(
+            JpegCodec::decode_rgb(b"GIF89a", lim),
+            Err(JpegError::NotJpeg)
+        );
+        assert_eq!(JpegCodec::decode_rgb(&[0xFF], lim), Err(JpegError::NotJpeg));
+        assert!(matches!(
+            JpegCodec::decode_rgb(&[0xFF, 0xD8], lim),
+            Err(JpegError::Truncated(_))
+        ));
+        assert!(matches!(
+            JpegCodec::decode_rgb(&[0xFF, 0xD8, 0xFF, 0xD9], lim),
+            Err(JpegError::Decode(_))
+        ));
+        assert!(matches!(
+            JpegCodec::decode_rgb(&[0xFF, 0xD8, 0x12, 0x34], lim),
+            Err(JpegError::Decode(_))
+        ));
+    }
+
+    #[test]
+    fn every_truncation_is_an_error() {
+        let jpeg = small_jpeg();
+        let sof_end = sof0_offset(&jpeg) + 7;
+        for n in 0..jpeg.len() {
+            let prefix = &jpeg[..n];
+            let res = JpegCodec::decode_rgb(prefix, DecodeLimits::default());
+            assert!(res.is_err(), "prefix of {n}/{} bytes decoded", jpeg.len());
+            let peek = peek_dimensions(prefix);
+            if n >= sof_end {
+                assert_eq!(peek, Ok((48, 32)), "prefix {n}");
+            } else {
+                assert!(peek.is_err(), "prefix {n}: {peek:?}");
+            }
+        }
+        assert!(JpegCodec::decode_rgb(&jpeg, DecodeLimits::default()).is_ok());
+    }
+
+    #[test]
+    fn oversized_header_rejected_before_decoding() {
+        let mut jpeg = small_jpeg();
+        let sof = sof0_offset(&jpeg);
+        // SOF0: length(2) precision(1) height(2) width(2).
+        jpeg[sof + 3..sof + 5].copy_from_slice(&60000u16.to_be_bytes());
+        jpeg[sof + 5..sof + 7].copy_from_slice(&60000u16.to_be_bytes());
+        assert_eq!(peek_dimensions(&jpeg), Ok((60000, 60000)));
+        assert_eq!(
+            JpegCodec::decode_rgb(&jpeg, DecodeLimits::default()),
+            Err(JpegError::TooLarge {
+                width: 60000,
+                height: 60000,
+                max_width: 4096,
+                max_height: 4096
+            })
+        );
+        // Limits apply per axis, and to honest headers too.
+        let small = small_jpeg();
+        let tight = DecodeLimits {
+            max_width: 47,
+            max_height: 4096,
+        };
+        assert!(matches!(
+            JpegCodec::decode_rgb(&small, tight),
+            Err(JpegError::TooLarge { width: 48, .. })
+        ));
+        let exact = DecodeLimits {
+            max_width: 48,
+            max_height: 32,
+        };
+        assert!(JpegCodec::decode_rgb(&small, exact).is_ok());
+    }
+
+    #[test]
+    fn zero_dimension_header_rejected() {
+        let mut jpeg = small_jpeg();
+        let sof = sof0_offset(&jpeg);
+        jpeg[sof + 3..sof + 5].copy_from_slice(&0u16.to_be_bytes());
+        assert_eq!(
+            peek_dimensions(&jpeg),
+            Err(JpegError::BadDimensions {
+                width: 48,
+                height: 0
+            })
+        );
+        assert!(JpegCodec::decode_rgb(&jpeg, DecodeLimits::default()).is_err());
+    }
+
+    /// JPEGs from another encoder decode too; this one is grayscale (jpeg-encoder, a
+    /// dev-dependency kept for the bench comparison).
+    #[test]
+    fn grayscale_jpeg_expands_to_rgb() {
+        use jpeg_encoder::{ColorType, Encoder};
+        let gray: Vec<u8> = (0..32 * 16).map(|i| (i % 256) as u8).collect();
+        let mut jpeg = Vec::new();
+        Encoder::new(&mut jpeg, 90)
+            .encode(&gray, 32, 16, ColorType::Luma)
+            .unwrap();
+        let img = JpegCodec::decode_rgb(&jpeg, DecodeLimits::default()).unwrap();
+        assert_eq!(
+            (img.width, img.height, img.data.len()),
+            (32, 16, 32 * 16 * 3)
+        );
+        assert!(img.data.chunks(3).all(|p| p[0] == p[1] && p[1] == p[2]));
+    }
+
+    #[test]
+    fn debug_does_not_dump_pixels() {
+        let img = RgbImage {
+            width: 2,
+            height: 1,
+            data: vec![1, 2, 3, 4, 5, 6],
+        };
+        assert_eq!(
+            format!("{img:?}"),
+            "RgbImage { width: 2, height: 1, data: [6 bytes] }"
+        );
+    }
+
+    /// zune-jpeg 0.4.21 panicked (asserts in its upsampler and worker, out-of-bounds indexing
+    /// in `mcu.rs`) on unusual chroma sampling factors, which is why the workspace uses 0.5:
+    /// sweep every value of each component's sampling byte, alone and against a few others.
+    #[test]
+    fn any_sampling_factors_never_panic() {
+        let base = small_jpeg();
+        let sof = sof0_offset(&base);
+        // SOF0: length(2) precision(1) height(2) width(2) count(1), then per component
+        // id(1) sampling(1) table(1).
+        let sampling = [sof + 9, sof + 12, sof + 15];
+        for &a in &sampling {
+            for &b in &sampling {
+                for va in 0..=255u8 {
+                    for vb in [0x11, 0x12, 0x21, 0x22, 0x14, 0x41, 0x44, 0x13, 0x31] {
+                        let mut jpeg = base.clone();
+                        jpeg[a] = va;
+                        jpeg[b] = vb;
+                        check_consistent(&jpeg);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Small limits keep mutated headers from asking for big buffers, so cases stay fast.
+    const FUZZ_LIMITS: DecodeLimits = DecodeLimits {
+        max_width: 512,
+        max_height: 512,
+    };
+
+    fn check_consistent(bytes: &[u8]) {
+        if let Ok(img) = JpegCodec::decode_rgb(bytes, FUZZ_LIMITS) {
+            assert_eq!(img.data.len(), img.width as usize * img.height as usize * 3);
+            assert_eq!(peek_dimensions(bytes), Ok((img.width, img.height)));
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(512))]
+
+        #[test]
+        fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..2048)) {
+            let _ = peek_dimensions(&bytes);
+            check_consistent(&bytes);
+        }
+
+        #[test]
+        fn arbitrary_bytes_after_soi_never_panic(
+            tail in proptest::collection::vec(any::<u8>(), 0..2048)
+        ) {
+            let mut bytes = vec![0xFF, 0xD8, 0xFF];
+            bytes.extend(tail);
+            let _ = peek_dimensions(&bytes);
+            check_consistent(&bytes);
+        }
+
+        /// Corrupting a valid JPEG reaches the decoder's deep paths (tables, scan data).
+        #[test]
+        fn corrupted_jpeg_never_panics(
+            edits in proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..12),
+            cut in any::<prop::sample::Index>(),
+            truncate in any::<bool>(),
+        ) {
+            let mut bytes = small_jpeg();
+            for (at, value) in edits {
+                let i = at.index(bytes.len());
+                bytes[i] = value;
+            }
+            if truncate {
+                bytes.truncate(cut.index(bytes.len()));
+            }
+            let _ = peek_dimensions(&bytes);
+            check_consistent(&bytes);
+        }
+    }
+}
