@@ -65,7 +65,8 @@ enum Cmd {
         #[arg(last = true)]
         args: Vec<String>,
     },
-    /// Setup, then cargo run --release --bin kubi -- demo ARGS.
+    /// Setup, then cargo run --bin kubi -- demo ARGS (dev profile: dependencies are optimised, and
+    /// the build is shared with `cargo xtask test`).
     Demo {
         /// Passed to `kubi demo`.
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
@@ -107,7 +108,7 @@ fn dispatch(cmd: Cmd) -> Result<ExitCode> {
         Cmd::Test { no_lint, args } => test(&layout, no_lint, &args),
         Cmd::Demo { args } => {
             setup::setup(&layout, setup::Options::default())?;
-            let mut cmd = cargo(&layout, &["run", "--release", "--bin", "kubi"]);
+            let mut cmd = cargo(&layout, &["run", "--bin", "kubi"]);
             cmd.arg("--").arg("demo").args(&args);
             Ok(exit_code(run::status(&mut cmd)?))
         }
