@@ -5,8 +5,8 @@
 //! time = "paced"           # "paced" (real time) or "lockstep" (sim only: as fast as it goes)
 //! state_hz = 125.0
 //! camera_hz = 30.0
-//! width = 320              # per-eye render size of the simulated camera
-//! height = 180
+//! width = 1280             # per-eye render size of the simulated camera (the ZED Mini's;
+//! height = 720             # a 2-core CPU renders 320×180 stereo at 30 Hz, 1280×720 at ~14 Hz)
 //! jpeg_quality = 80
 //! watchdog_ms = 200        # no fresh command for this long → hold
 //! max_joint_speed = 1.5    # rad/s, arm setpoint speed limit
@@ -92,8 +92,8 @@ impl Default for RobotConfig {
             time: TimeSetting::Paced,
             state_hz: kubi_protocol::geometry::STATE_RATE_HZ,
             camera_hz: kubi_protocol::geometry::CAMERA_RATE_HZ,
-            width: 320,
-            height: 180,
+            width: kubi_protocol::geometry::CAMERA_WIDTH,
+            height: kubi_protocol::geometry::CAMERA_HEIGHT,
             jpeg_quality: kubi_protocol::jpeg::DEFAULT_QUALITY,
             watchdog_ms: 200,
             max_joint_speed: 1.5,
