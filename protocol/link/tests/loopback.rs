@@ -79,6 +79,8 @@ async fn typed_pub_sub_across_two_sessions() {
     let publisher = a.publisher::<RobotState>(&keys.state()).await.unwrap();
     prime(&publisher, &sub, &state(0)).await;
     let before = sub.stats().received();
+    // Priming may have sent more than arrived (puts before the subscription matched go nowhere).
+    let sent_before = publisher.stats().sent();
     for i in 0..100 {
         publisher.put_stamped(&state(i), 1_000 + i).await.unwrap();
     }
@@ -99,7 +101,7 @@ async fn typed_pub_sub_across_two_sessions() {
     );
     assert_eq!(sub.stats().missed(), 0);
     assert_eq!(sub.stats().drops.total(), 0);
-    assert_eq!(publisher.stats().sent(), before + 100);
+    assert_eq!(publisher.stats().sent(), sent_before + 100);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
