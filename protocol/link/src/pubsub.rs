@@ -47,28 +47,38 @@ impl<M: Message> Publisher<M> {
     /// Publish `msg` whose data was true at `stamp_ns` (e.g. the camera's capture time).
     pub async fn put_stamped(&self, msg: &M, stamp_ns: u64) -> Result<Header, LinkError> {
         let (header, bytes) = self.encode(msg, stamp_ns)?;
-        let len = bytes.len() as u64;
-        self.inner.put(bytes).await.map_err(|e| {
-            self.stats.transport_errors.fetch_add(1, Ordering::Relaxed);
-            LinkError::zenoh(e)
-        })?;
-        self.stats.sent.fetch_add(1, Ordering::Relaxed);
-        self.stats.bytes.fetch_add(len, Ordering::Relaxed);
-        Ok(header)
+        let len = bytes.len();
+        let sent = self.inner.put(bytes).await;
+        self.account(header, len, sent)
     }
 
     /// Blocking flavour of [`Publisher::put_stamped`], for control loops on plain threads.
     pub fn put_stamped_blocking(&self, msg: &M, stamp_ns: u64) -> Result<Header, LinkError> {
         use zenoh::Wait;
         let (header, bytes) = self.encode(msg, stamp_ns)?;
-        let len = bytes.len() as u64;
-        self.inner.put(bytes).wait().map_err(|e| {
-            self.stats.transport_errors.fetch_add(1, Ordering::Relaxed);
-            LinkError::zenoh(e)
-        })?;
-        self.stats.sent.fetch_add(1, Ordering::Relaxed);
-        self.stats.bytes.fetch_add(len, Ordering::Relaxed);
-        Ok(header)
+        let len = bytes.len();
+        let sent = self.inner.put(bytes).wait();
+        self.account(header, len, sent)
+    }
+
+    /// Count the outcome of one put.
+    fn account(
+        &self,
+        header: Header,
+        len: usize,
+        sent: zenoh::Result<()>,
+    ) -> Result<Header, LinkError> {
+        match sent {
+            Ok(()) => {
+                self.stats.sent.fetch_add(1, Ordering::Relaxed);
+                self.stats.bytes.fetch_add(len as u64, Ordering::Relaxed);
+                Ok(header)
+            }
+            Err(e) => {
+                self.stats.transport_errors.fetch_add(1, Ordering::Relaxed);
+                Err(LinkError::zenoh(e))
+            }
+        }
     }
 
     fn encode(&self, msg: &M, stamp_ns: u64) -> Result<(Header, Vec<u8>), LinkError> {
