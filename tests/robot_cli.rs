@@ -43,8 +43,10 @@ async fn kubi_robot_sim_is_visible_on_loopback() {
         .unwrap();
     assert!(link.wait_for_peers(1, Duration::from_secs(10)).await);
     let robot = RobotKeys::new("cli-test").unwrap();
+    // A liveliness query with nothing alive answers at once: poll with a deadline.
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
     let mut alive = Vec::new();
-    for _ in 0..50 {
+    while std::time::Instant::now() < deadline {
         alive = link
             .alive(&keys::all_robots_alive(), Duration::from_millis(200))
             .await
@@ -52,6 +54,7 @@ async fn kubi_robot_sim_is_visible_on_loopback() {
         if !alive.is_empty() {
             break;
         }
+        tokio::time::sleep(Duration::from_millis(20)).await;
     }
     assert_eq!(alive, vec![robot.alive()]);
     let states = link

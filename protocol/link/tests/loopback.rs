@@ -309,28 +309,26 @@ async fn liveliness_tokens_come_and_go() {
     let (a, b) = pair().await;
     let keys = RobotKeys::new("sim").unwrap();
     let token = a.liveliness_token(&keys.alive()).await.unwrap();
-    let mut seen = Vec::new();
-    for _ in 0..200 {
-        seen = b
-            .alive(&keys::all_robots_alive(), Duration::from_millis(200))
+    // A liveliness query with nothing alive answers at once: poll until the token has
+    // propagated, with a deadline rather than a count.
+    let alive_now = || async {
+        b.alive(&keys::all_robots_alive(), Duration::from_millis(200))
             .await
-            .unwrap();
-        if !seen.is_empty() {
-            break;
-        }
+            .unwrap()
+    };
+    let deadline = tokio::time::Instant::now() + WAIT;
+    let mut seen = alive_now().await;
+    while seen.is_empty() && tokio::time::Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        seen = alive_now().await;
     }
     assert_eq!(seen, vec![keys.alive()]);
     drop(token);
-    let mut gone = false;
-    for _ in 0..200 {
-        if b.alive(&keys::all_robots_alive(), Duration::from_millis(200))
-            .await
-            .unwrap()
-            .is_empty()
-        {
-            gone = true;
-            break;
-        }
+    let deadline = tokio::time::Instant::now() + WAIT;
+    let mut gone = alive_now().await.is_empty();
+    while !gone && tokio::time::Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        gone = alive_now().await.is_empty();
     }
     assert!(gone, "token still visible after drop");
 }
