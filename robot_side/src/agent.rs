@@ -19,9 +19,7 @@ use std::time::Duration;
 use kubi_link::{Delivery, Link, LinkError, Publisher, Subscriber};
 use kubi_protocol::jpeg::JpegCodec;
 use kubi_protocol::keys::RobotKeys;
-use kubi_protocol::messages::{
-    EStop, ModeRequest, NeckPose, RobotState, StereoFrame, TeleopCommand, faults,
-};
+use kubi_protocol::messages::{EStop, ModeRequest, RobotState, StereoFrame, TeleopCommand, faults};
 use kubi_protocol::rotation::Pose10;
 use nalgebra::Isometry3;
 
@@ -369,9 +367,7 @@ impl Control {
         let malformed = self.inputs.teleop.stats().drops.total()
             + self.inputs.estop.stats().drops.total()
             + self.inputs.mode.stats().drops.total();
-        while safety.counters().malformed < malformed {
-            safety.count_malformed();
-        }
+        safety.set_malformed_total(malformed);
     }
 
     fn write(&mut self, sp: &Setpoints) -> Result<(), HwError> {
@@ -444,7 +440,7 @@ pub fn encode_frame(codec: &JpegCodec, img: &StereoImage) -> Result<StereoFrame,
         height: h,
         intrinsics: img.intrinsics,
         baseline_m: img.baseline_m,
-        neck: NeckPose::new(img.neck.yaw, img.neck.pitch),
+        neck: img.neck,
         left_jpeg,
         right_jpeg,
     })

@@ -174,9 +174,10 @@ impl Safety {
         self.counters
     }
 
-    /// Count a payload on a command key that failed to decode.
-    pub fn count_malformed(&mut self) {
-        self.counters.malformed += 1;
+    /// Record how many payloads on the command keys have failed to decode so far (the link
+    /// counts them; the total is reported in the state's safety counters).
+    pub fn set_malformed_total(&mut self, total: u64) {
+        self.counters.malformed = total;
     }
 
     /// [`faults`] bits for the state message.

@@ -41,11 +41,6 @@ async fn rig(cfg: AgentConfig, cam: SimCameraConfig) -> Rig {
     }
 }
 
-fn rest_neck_of(sim: &Sim) -> NeckPose {
-    let _ = sim;
-    kubi_robot::scene::NECK_REST
-}
-
 /// Where the left eye's optical axis meets the desk (at apple-centre height).
 fn view_centre_on_desk(neck: NeckPose) -> nalgebra::Vector3<f64> {
     use kubi_robot::scene::{APPLE_RADIUS, DESK_TOP_Z, Eye, camera_pose};
@@ -89,7 +84,7 @@ async fn a_client_turns_the_neck_and_sees_the_view_turn() {
     };
     let rig = rig(cfg, cam).await;
     // Put the apple in the middle of the view at the rest pose.
-    let centre = view_centre_on_desk(rest_neck_of(&rig.sim));
+    let centre = view_centre_on_desk(kubi_robot::scene::NECK_REST);
     rig.sim.world().set_apple(centre);
     let frames = rig
         .client
