@@ -4,6 +4,7 @@
 //! (`kubi-protocol`, `kubi-link`, `kubi-robot`, `kubi-operator`, `kubi-models`); no logic that a
 //! crate should own lives here.
 
+mod collect_cli;
 mod policy_cli;
 mod record_cli;
 
@@ -121,6 +122,11 @@ enum Command {
         #[arg(long)]
         duration: Option<f64>,
     },
+    /// Record scripted demonstrations on the simulated robot: per episode a fresh simulated
+    /// robot with the apple at a grid position, the scripted expert through the operator app
+    /// (real time, the same data path as a person), one MCAP file, outcome from the sim's
+    /// ground truth. The training set for `python -m kubi_train.train --data DIR`.
+    Collect(collect_cli::CollectArgs),
     #[command(flatten)]
     Recording(record_cli::RecordCommand),
     #[command(flatten)]
@@ -143,6 +149,7 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Recording(c) => rt.block_on(record_cli::run(c)),
         Command::Policy(c) => rt.block_on(policy_cli::run(c)),
+        Command::Collect(a) => rt.block_on(collect_cli::run(a)),
         Command::Demo {
             position,
             no_neck,
@@ -395,10 +402,8 @@ async fn demo(a: DemoArgs) -> Result<()> {
 
     let apple_end = sim.world().apple_position();
     let plate = sim.world().plate_position();
-    let off = (apple_end.xy() - plate.xy()).norm();
-    let on_plate = off < scene::PLATE_RADIUS - scene::APPLE_RADIUS * 0.5
-        && apple_end.z > scene::DESK_TOP_Z + scene::APPLE_RADIUS
-        && apple_end.z < scene::DESK_TOP_Z + scene::PLATE_THICKNESS + 2.5 * scene::APPLE_RADIUS;
+    let check = scene::plate_check(&apple_end, &plate);
+    let (off, on_plate) = (check.offset_m, check.on_plate);
     let secs = report.duration_s;
     println!(
         "outcome: apple {} (centre {:.3} m from the plate's centre, z {:.3} m; started at {:.3}, {:.3})",

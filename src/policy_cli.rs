@@ -196,6 +196,7 @@ async fn run_policy(a: RunArgs) -> Result<()> {
         height: a.height,
     });
     let q0 = kubi_robot::hardware::Arm::read(&mut sim.arm())?.q;
+    let neck0 = kubi_robot::hardware::Neck::read(&mut sim.neck())?;
     let agent = kubi_robot::agent::start(agent_cfg, &link, hw).await?;
     println!(
         "kubi run: simulated robot {:?} in policy mode under {:?} (camera {}×{}). Ctrl-C stops.",
@@ -210,11 +211,17 @@ async fn run_policy(a: RunArgs) -> Result<()> {
         }
     }
     let q1 = kubi_robot::hardware::Arm::read(&mut sim.arm())?.q;
+    let neck1 = kubi_robot::hardware::Neck::read(&mut sim.neck())?;
+    let ur5 = sim.arm_model();
+    let tool_moved =
+        (ur5.fk_world(&q1).translation.vector - ur5.fk_world(&q0).translation.vector).norm();
+    let neck_moved = (neck1.yaw - neck0.yaw).hypot(neck1.pitch - neck0.pitch);
     let s = &agent.stats;
     let get = |c: &std::sync::atomic::AtomicU64| c.load(Ordering::Relaxed);
     println!(
         "stopped: {} ticks, {} overruns; policy: {} queries, {} replies, {} errors, {} steps \
-         commanded, {} uncovered, {} unreachable arm poses, {} stalls; arm moved {:.3} rad (max joint)",
+         commanded, {} uncovered, {} unreachable arm poses, {} stalls; arm moved {:.3} rad (max joint), \
+         tool moved {:.3} m, neck moved {:.3} rad",
         get(&s.ticks),
         get(&s.overruns),
         get(&s.policy_queries),
@@ -228,6 +235,8 @@ async fn run_policy(a: RunArgs) -> Result<()> {
             .zip(q1.iter())
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max),
+        tool_moved,
+        neck_moved,
     );
     if get(&s.policy_errors) > 0
         && let Ok(last) = s.policy_last_error.lock()

@@ -268,6 +268,31 @@ pub fn apple_in_view(x: f64, y: f64, neck: &NeckPose) -> bool {
     })
 }
 
+/// Where the apple ended up against the plate: the task's success test (the demo's and
+/// `kubi collect`'s outcome). Success: the apple's centre is over the plate by more than half an
+/// apple radius inside its rim, and it rests on it (above the desk, not held up in the air).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlateCheck {
+    /// Horizontal distance of the apple's centre from the plate's centre (m).
+    pub offset_m: f64,
+    /// Height of the apple's centre (m, world).
+    pub apple_z: f64,
+    pub on_plate: bool,
+}
+
+/// The success test for an apple at `apple` and a plate centred at `plate` (world, m).
+pub fn plate_check(apple: &Vector3<f64>, plate: &Vector3<f64>) -> PlateCheck {
+    let offset_m = (apple.xy() - plate.xy()).norm();
+    let on_plate = offset_m < PLATE_RADIUS - APPLE_RADIUS * 0.5
+        && apple.z > DESK_TOP_Z + APPLE_RADIUS
+        && apple.z < DESK_TOP_Z + PLATE_THICKNESS + 2.5 * APPLE_RADIUS;
+    PlateCheck {
+        offset_m,
+        apple_z: apple.z,
+        on_plate,
+    }
+}
+
 /// Centre of an apple resting on the desk at `(x, y)`.
 pub fn apple_centre(x: f64, y: f64) -> Vector3<f64> {
     Vector3::new(x, y, DESK_TOP_Z + APPLE_RADIUS)

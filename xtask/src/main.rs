@@ -53,18 +53,24 @@ enum Cmd {
         #[arg(long)]
         force: bool,
         /// Also install PyTorch for training and ONNX export
-        /// (models/train/requirements-train.txt; ~3.5 GB download). No Rust test needs it.
+        /// (models/train/requirements-train.txt; ~3.5 GB download). `cargo xtask test` installs
+        /// it for its training steps; plain `cargo test --workspace` does without it.
         #[arg(long)]
         train: bool,
     },
     /// Print `export` lines for a shell: eval "$(cargo xtask env)".
     Env,
-    /// Setup, then cargo fmt --check, clippy -D warnings (with the optional hardware backends)
-    /// and cargo test --workspace, then the OpenXR module's tests (feature `openxr`).
+    /// Setup (with PyTorch), then cargo fmt --check, clippy -D warnings (with the optional
+    /// hardware backends), cargo test --workspace, the OpenXR module's tests (feature `openxr`),
+    /// the Python tests of models/train, and the end-to-end training loop (tests/e2e_loop.rs:
+    /// collect → train → export → serve → act).
     Test {
         /// Skip fmt and clippy.
         #[arg(long)]
         no_lint: bool,
+        /// Skip PyTorch's install, the Python tests and the end-to-end training loop.
+        #[arg(long)]
+        no_train: bool,
         /// Passed to `cargo test` (a `-p`/`--package` replaces `--workspace`); put test
         /// binary arguments after a second `--`.
         #[arg(last = true)]
@@ -87,8 +93,9 @@ enum Cmd {
     },
 }
 
-/// Features of hardware backends that default builds leave out; clippy checks them.
-const OPTIONAL_BACKENDS: &str = "kubi-operator/dynamixel,kubi-operator/openxr";
+/// Features that default builds leave out (hardware backends, the training e2e test); clippy
+/// checks them.
+const OPTIONAL_FEATURES: &str = "kubi-operator/dynamixel,kubi-operator/openxr,kubi/train-e2e";
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -113,7 +120,11 @@ fn dispatch(cmd: Cmd) -> Result<ExitCode> {
             print!("{}", layout.shell_exports());
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Test { no_lint, args } => test(&layout, no_lint, &args),
+        Cmd::Test {
+            no_lint,
+            no_train,
+            args,
+        } => test(&layout, no_lint, !no_train, &args),
         Cmd::Demo { args } => {
             setup::setup(&layout, setup::Options::default())?;
             let mut cmd = cargo(&layout, &["run", "--bin", "kubi"]);
@@ -167,7 +178,7 @@ struct StepResult {
     secs: String,
 }
 
-fn test(layout: &Layout, no_lint: bool, extra: &[String]) -> Result<ExitCode> {
+fn test(layout: &Layout, no_lint: bool, train: bool, extra: &[String]) -> Result<ExitCode> {
     let mut results: Vec<StepResult> = Vec::new();
     let mut step = |name: &'static str, f: &mut dyn FnMut() -> Result<bool>| -> bool {
         println!("\n==> {name}");
@@ -187,7 +198,14 @@ fn test(layout: &Layout, no_lint: bool, extra: &[String]) -> Result<ExitCode> {
 
     // Nothing else can work without setup.
     let setup_ok = step("setup", &mut || {
-        setup::setup(layout, setup::Options::default()).map(|()| true)
+        setup::setup(
+            layout,
+            setup::Options {
+                train,
+                ..Default::default()
+            },
+        )
+        .map(|()| true)
     });
     if setup_ok {
         if !no_lint {
@@ -200,7 +218,7 @@ fn test(layout: &Layout, no_lint: bool, extra: &[String]) -> Result<ExitCode> {
             step("cargo clippy", &mut || {
                 let mut cmd = cargo(layout, &["clippy", "--workspace", "--all-targets"]);
                 // The hardware backends that default builds leave out are linted too.
-                cmd.args(["--features", OPTIONAL_BACKENDS]);
+                cmd.args(["--features", OPTIONAL_FEATURES]);
                 cmd.args(["--", "-D", "warnings"]);
                 run::status(&mut cmd)
             });
@@ -237,6 +255,32 @@ fn test(layout: &Layout, no_lint: bool, extra: &[String]) -> Result<ExitCode> {
                     ],
                 );
                 cmd.env("RUST_TEST_THREADS", TEST_THREADS);
+                run::status(&mut cmd)
+            });
+        }
+        if train && !names_package(extra) {
+            step("python tests", &mut || {
+                let mut cmd = Command::new(layout.path(pins::VENV_DIR).join("bin/python"));
+                cmd.current_dir(layout.path("models/train"))
+                    .args(["-m", "unittest", "discover", "-s", "tests", "-v"]);
+                layout.apply(&mut cmd);
+                run::status(&mut cmd)
+            });
+            step("e2e training loop", &mut || {
+                let mut cmd = cargo(
+                    layout,
+                    &[
+                        "test",
+                        "-p",
+                        "kubi",
+                        "--features",
+                        "train-e2e",
+                        "--test",
+                        "e2e_loop",
+                        "--",
+                        "--nocapture",
+                    ],
+                );
                 run::status(&mut cmd)
             });
         }
@@ -282,8 +326,13 @@ mod tests {
         let cli = Cli::try_parse_from(["xtask", "test", "--no-lint", "--", "-p", "kubi-protocol"])
             .expect("parses");
         match cli.cmd {
-            Cmd::Test { no_lint, args } => {
+            Cmd::Test {
+                no_lint,
+                no_train,
+                args,
+            } => {
                 assert!(no_lint);
+                assert!(!no_train);
                 assert_eq!(args, ["-p", "kubi-protocol"]);
             }
             other => panic!("parsed as {other:?}"),

@@ -226,8 +226,16 @@ def vit_backbone(name: str, weights: str | None = None) -> ViT:
 # --- the networks ---
 
 
+#: Smallest standard deviation used for standardising (ACT clips its statistics the same way).
+STD_FLOOR = 1e-2
+
+
 class Standardise(nn.Module):
-    """``(x - mean) / std`` and back, with the statistics as buffers (set from the data)."""
+    """``(x - mean) / std`` and back, with the statistics as buffers (set from the data).
+
+    ``std`` is floored at :data:`STD_FLOOR` (ACT's own rule): an entry that barely varies in the
+    demonstrations (the gripper's orientation when every grasp is top-down) would otherwise turn
+    millimetre-scale noise into huge normalised inputs and targets."""
 
     def __init__(self, dim: int):
         super().__init__()
@@ -236,7 +244,7 @@ class Standardise(nn.Module):
 
     def set(self, mean, std) -> None:
         self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
-        self.std.copy_(torch.as_tensor(std, dtype=torch.float32).clamp_min(1e-6))
+        self.std.copy_(torch.as_tensor(std, dtype=torch.float32).clamp_min(STD_FLOOR))
 
     def norm(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.mean) / self.std

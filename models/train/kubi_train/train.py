@@ -2,8 +2,10 @@
 
 ``python -m kubi_train.train --out OUT [--size small|full] [--no-neck] [--steps N] ...``
 
-For now the data come from :class:`data.SyntheticDataset` (``--data synthetic``); the MCAP
-reader plugs in as another ``Dataset``. Every step draws one batch of frames from the training
+The data: kubi recordings (``--data DIR[,DIR…]``, folders or files of ``*.mcap`` episodes as
+``kubi record`` / ``kubi collect`` write them, read by :mod:`kubi_train.recording`; by default only
+episodes whose outcome is ``success``, ``--outcomes`` widens that) or
+:class:`data.SyntheticDataset` (``--data synthetic``). Every step draws one batch of frames from the training
 episodes (90/10 split by episode, as the paper) and takes one Adam step for each network:
 
 - coarse gaze: cross-entropy over the 256 patches, both eyes, frames with a valid gaze;
@@ -88,7 +90,17 @@ def evaluate(n: nets_mod.Nets, samples: data_mod.Samples, batch: int) -> dict[st
 def make_dataset(args) -> data_mod.Dataset:
     if args.data == "synthetic":
         return data_mod.SyntheticDataset(args.episodes, args.length, args.width, args.height, args.seed)
-    raise SystemExit(f"unknown --data {args.data!r}: only 'synthetic' exists until the MCAP reader lands")
+    from .recording import OUTCOMES, RecordingDataset, RecordingError
+
+    outcomes = OUTCOMES if args.outcomes == "all" else tuple(args.outcomes.split(","))
+    try:
+        ds = RecordingDataset(args.data.split(","), outcomes)
+    except RecordingError as e:
+        raise SystemExit(f"train: {e}") from e
+    frames = sum(s.frames for s in ds.summaries)
+    print(f"train: {len(ds)} recorded episodes ({frames} frames, {ds.image_size[0]}×{ds.image_size[1]}) "
+          f"from {args.data}; skipped {len(ds.skipped)} ({', '.join(r for _, r in ds.skipped) or 'none'})")
+    return ds
 
 
 def train(args) -> dict:
@@ -149,7 +161,7 @@ def train(args) -> dict:
     }
     if not args.no_export:
         w, h = ds.image_size
-        m = export_all(n, out / "onnx", w, h, info={"trained_on": args.data, "steps": args.steps, "seed": args.seed})
+        m = export_all(n, out / "onnx", w, h, info={"trained_on": args.data, "outcomes": args.outcomes, "steps": args.steps, "seed": args.seed})
         metrics["export"] = m["info"]["export"]
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str) + "\n")
     print(f"train: wrote {out}/metrics.json, checkpoint.pt" + ("" if args.no_export else ", onnx/"))
@@ -159,7 +171,10 @@ def train(args) -> dict:
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m kubi_train.train", description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, help="output folder")
-    ap.add_argument("--data", default="synthetic", help="dataset: synthetic (the MCAP reader comes later)")
+    ap.add_argument("--data", default="synthetic",
+                    help="recordings: folders or .mcap files, comma-separated; or 'synthetic'")
+    ap.add_argument("--outcomes", default="success",
+                    help="recordings: episode outcomes to train on, comma-separated (success,failure,unknown) or 'all'")
     ap.add_argument("--episodes", type=int, default=6, help="synthetic: episodes")
     ap.add_argument("--length", type=int, default=40, help="synthetic: frames per episode")
     ap.add_argument("--width", type=int, default=320, help="synthetic: image width")

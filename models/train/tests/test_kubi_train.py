@@ -90,3 +90,44 @@ class TrainSmoke(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+class RecordingMath(unittest.TestCase):
+    """The pieces of kubi_train.recording that need no recording (the e2e loop in
+    tests/e2e_loop.rs reads real ones)."""
+
+    def test_ur5_at_zero_matches_the_dh_table(self):
+        from kubi_train import recording
+
+        t = recording.ur5_forward([0.0] * 6)
+        # All joints at zero (UR's documented zero pose): x = a2 + a3, y = -(d4 + d6),
+        # z = d1 - d5.
+        np.testing.assert_allclose(t[:3, 3], [-0.81725, -0.19145, -0.005491], atol=1e-9)
+
+    def test_pose10_round_trip_and_quaternions(self):
+        from kubi_train import recording
+
+        q = [0.3, -1.2, 1.1, -1.5, -1.57, 0.4]
+        m = recording.ur5_forward(q)
+        p = recording.matrix_pose10(m, 0.7)
+        self.assertEqual(p[9], 0.7)
+        np.testing.assert_allclose(recording.pose10_matrix(p), m, atol=1e-12)
+        half = math.pi / 4  # 90° about z
+        r = recording.quat_matrix([1, 2, 3], [0, 0, math.sin(half), math.cos(half)])
+        np.testing.assert_allclose(r[:3, :3], [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
+        np.testing.assert_allclose(r[:3, 3], [1, 2, 3])
+
+    def test_a_file_that_is_not_a_recording_is_refused_with_its_name(self):
+        from kubi_train import recording
+
+        with tempfile.TemporaryDirectory() as d:
+            bad = f"{d}/junk.mcap"
+            with open(bad, "wb") as f:
+                f.write(b"not an mcap file")
+            with self.assertRaises(recording.RecordingError) as e:
+                recording.read_episode(bad)
+            self.assertIn("junk.mcap", str(e.exception))
+            with self.assertRaises(recording.RecordingError):
+                recording.RecordingDataset([d], outcomes=("bogus",))
+            with self.assertRaises(recording.RecordingError):
+                recording.RecordingDataset([f"{d}/missing"])

@@ -1,0 +1,314 @@
+//! `kubi collect`: scripted demonstrations on the simulated robot, recorded to MCAP.
+//!
+//! One process, loopback Zenoh (tcp/127.0.0.1, scouting off): the recorder's session listens,
+//! the robot's and the operator's sessions connect to it. Per episode: a fresh MuJoCo robot with
+//! the apple at the episode's position, the scripted expert through the operator app (head
+//! tracker, eye tracker and leader arm → HMD view, neck command, gaze, arm command: the same data
+//! path as a person), the in-process recorder writing one file; the outcome is the sim's
+//! ground truth (`scene::plate_check`).
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use kubi_link::{Link, LinkConfig};
+use kubi_operator::expert::{ExpertConfig, NeckMode};
+use kubi_operator::projection::{EyeDisplay, ViewMode};
+use kubi_operator::record::{Recorder, RecorderConfig, RecorderEvent};
+use kubi_operator::session::{SessionConfig, run_scripted};
+use kubi_protocol::messages::{EpisodeInfo, OperatorMode, Outcome};
+use kubi_protocol::rand::SplitMix64;
+use kubi_protocol::time::now_ns;
+use kubi_robot::scene;
+
+/// The task name written into every episode.
+pub const TASK: &str = "pick-apple-to-plate";
+
+#[derive(Debug, clap::Args)]
+pub struct CollectArgs {
+    /// Number of episodes to record.
+    #[arg(long, default_value_t = 10)]
+    pub episodes: usize,
+    /// Folder for the episode files (one `.mcap` per episode).
+    #[arg(long, default_value = "out/recordings")]
+    pub out: PathBuf,
+    /// Robot name (keys `kubi/<robot>/…`, file names).
+    #[arg(long, default_value = "collect")]
+    pub robot: String,
+    /// Seed of the apple positions and the expert's gaze noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Grid positions (0..44, comma-separated) to cycle through instead of random ones.
+    #[arg(long, value_delimiter = ',')]
+    pub positions: Vec<usize>,
+    /// Random offset of the apple inside its grid cell, as a fraction of the cell (0: centres).
+    #[arg(long, default_value_t = 0.5)]
+    pub jitter: f64,
+    /// Keep the neck at rest (the paper's no-neck baseline; operator mode `no-neck`).
+    #[arg(long)]
+    pub no_neck: bool,
+    /// Per-eye camera size. Both sides must be at least 224 (the crop the models take). The
+    /// default is what this project's 2-core machines render at 30 Hz beside the HMD view; the
+    /// ZED Mini's 1280×720 needs a faster machine.
+    #[arg(long, default_value_t = 448)]
+    pub width: u32,
+    #[arg(long, default_value_t = 252)]
+    pub height: u32,
+    /// HMD size per eye (rendered headless).
+    #[arg(long, default_value_t = 720)]
+    pub hmd_width: u32,
+    #[arg(long, default_value_t = 800)]
+    pub hmd_height: u32,
+    /// Display rate, Hz.
+    #[arg(long, default_value_t = 90.0)]
+    pub hz: f64,
+    /// Give up on one episode after this many seconds (recorded with outcome failure).
+    #[arg(long, default_value_t = 60.0)]
+    pub timeout: f64,
+}
+
+/// Apple positions for `n` episodes: the given grid positions cycled, or a seeded shuffle of
+/// all 44 (each used once before any repeats); each jittered inside its cell.
+pub fn positions(n: usize, given: &[usize], seed: u64, jitter: f64) -> Result<Vec<(usize, [f64; 3])>> {
+    if let Some(bad) = given.iter().find(|&&p| p >= scene::GRID.len()) {
+        bail!("--positions: {bad} is not a grid position (0..{})", scene::GRID.len());
+    }
+    if !(0.0..=1.0).contains(&jitter) {
+        bail!("--jitter must be within 0..1");
+    }
+    let mut rng = SplitMix64::new(seed ^ 0x6b75_6269);
+    let mut order: Vec<usize> = Vec::new();
+    let mut out = Vec::with_capacity(n);
+    for k in 0..n {
+        let grid = if given.is_empty() {
+            if order.is_empty() {
+                order = (0..scene::GRID.len()).collect();
+                for i in (1..order.len()).rev() {
+                    let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+                    order.swap(i, j);
+                }
+            }
+            order.pop().unwrap_or(0)
+        } else {
+            given[k % given.len()]
+        };
+        let cell = scene::GRID[grid];
+        let half = 0.5 * jitter * scene::GRID_PITCH;
+        let dx = (rng.uniform() * 2.0 - 1.0) * half;
+        let dy = (rng.uniform() * 2.0 - 1.0) * half;
+        let c = scene::apple_centre(cell.x + dx, cell.y + dy);
+        out.push((grid, [c.x, c.y, c.z]));
+    }
+    Ok(out)
+}
+
+pub async fn run(a: CollectArgs) -> Result<()> {
+    if a.width < 224 || a.height < 224 {
+        bail!(
+            "--width/--height must both be at least 224 (the models' crop); got {}×{}",
+            a.width,
+            a.height
+        );
+    }
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let plan = positions(a.episodes, &a.positions, a.seed, a.jitter)?;
+    let mode = if a.no_neck {
+        OperatorMode::NoNeck
+    } else {
+        OperatorMode::Neck
+    };
+    println!(
+        "kubi collect: {} episodes of {TASK} on the simulated robot, scripted expert through the \
+         operator app, neck {}, camera {}×{} per eye, into {}",
+        a.episodes,
+        if a.no_neck { "fixed" } else { "active" },
+        a.width,
+        a.height,
+        a.out.display()
+    );
+
+    let rec_link = Link::loopback()
+        .await
+        .context("opening the recorder's session")?;
+    let rec_at = rec_link.locators().await;
+    let mut rcfg = RecorderConfig::new(&a.robot, &a.out);
+    rcfg.listen_for_control = false;
+    let recorder = Recorder::start(&rec_link, rcfg)
+        .await
+        .context("starting the recorder")?;
+    let events = recorder.events();
+    let robot_link = Link::open(&LinkConfig::loopback_connect(&rec_at))
+        .await
+        .context("opening the robot's session")?;
+    let mut both = robot_link.locators().await;
+    both.extend(rec_at.iter().cloned());
+    let operator_link = Link::open(&LinkConfig::loopback_connect(&both))
+        .await
+        .context("opening the operator's session")?;
+    if !operator_link.wait_for_peers(2, Duration::from_secs(10)).await {
+        bail!("the recorder, robot and operator sessions did not connect on loopback");
+    }
+
+    let t_all = Instant::now();
+    let mut outcomes: Vec<Outcome> = Vec::new();
+    for (k, &(grid, apple)) in plan.iter().enumerate() {
+        let sim = kubi_robot::sim::Sim::load(now_ns())?;
+        let apple0 = scene::apple_centre(apple[0], apple[1]);
+        sim.world().set_apple(apple0);
+        let robot_cfg = kubi_robot::config::RobotConfig {
+            robot: a.robot.clone(),
+            width: a.width,
+            height: a.height,
+            ..Default::default()
+        };
+        let agent = kubi_robot::agent::start(
+            robot_cfg.agent(scene::DESK_TOP_Z, scene::task_limits()?),
+            &robot_link,
+            sim.hardware(kubi_robot::sim::SimCameraConfig {
+                width: a.width,
+                height: a.height,
+            }),
+        )
+        .await?;
+        recorder.start_episode(EpisodeInfo {
+            task: TASK.to_owned(),
+            apple_position: Some(apple),
+            operator_mode: mode,
+            notes: format!(
+                "kubi collect: scripted expert, seed {}, episode {}, grid {grid}",
+                a.seed, k
+            ),
+        })?;
+        let truth = sim.clone();
+        let session = SessionConfig {
+            robot: a.robot.clone(),
+            expert: ExpertConfig {
+                neck: if a.no_neck {
+                    NeckMode::Fixed
+                } else {
+                    NeckMode::Active
+                },
+                seed: a.seed.wrapping_mul(1000).wrapping_add(k as u64 + 1),
+                ..Default::default()
+            },
+            ur5: sim.arm_model(),
+            display: EyeDisplay::vive_pro_eye_sized(a.hmd_width, a.hmd_height),
+            view: ViewMode::Decoupled,
+            display_hz: a.hz,
+            read_back_every: None,
+            timeout: Duration::from_secs_f64(a.timeout),
+            window: false,
+        };
+        let report = run_scripted(
+            &operator_link,
+            session,
+            Box::new(move || truth.world().apple_position()),
+            &mut |_, _| {},
+        )
+        .await;
+        let check = {
+            let world = sim.world();
+            scene::plate_check(&world.apple_position(), &world.plate_position())
+        };
+        let frames = agent
+            .stats
+            .frames_published
+            .load(std::sync::atomic::Ordering::Relaxed);
+        agent.stop()?;
+        let outcome = match &report {
+            Ok(r) if r.finished && check.on_plate => Outcome::Success,
+            _ => Outcome::Failure,
+        };
+        recorder.stop_episode(outcome)?;
+        let summary = wait_finished(&events, Duration::from_secs(10))
+            .with_context(|| format!("episode {k}: the recorder did not close its file"))?;
+        if let Err(e) = &report {
+            eprintln!("episode {k}: the scripted session failed: {e:#}");
+        }
+        let seconds = report.as_ref().map_or(0.0, |r| r.duration_s);
+        println!(
+            "episode {k}: grid {grid:2} apple ({:.3}, {:.3}) → {} ({:.3} m from the plate's centre), \
+             {seconds:.1} s, {frames} frames, {} messages, {:.1} MB → {}",
+            apple[0],
+            apple[1],
+            outcome.name(),
+            check.offset_m,
+            summary.total_messages(),
+            summary.file_bytes as f64 / 1e6,
+            summary.path.display()
+        );
+        outcomes.push(outcome);
+    }
+    let report = recorder.finish().context("closing the recorder")?;
+    let ok = outcomes.iter().filter(|&&o| o == Outcome::Success).count();
+    println!(
+        "collected {} episodes ({ok} success, {} failure) in {:.1} s; recorder: {} messages written, \
+         {} dropped, {} malformed",
+        outcomes.len(),
+        outcomes.len() - ok,
+        t_all.elapsed().as_secs_f64(),
+        report.total_written(),
+        report.total_dropped(),
+        report.topics.iter().map(|t| t.malformed).sum::<u64>(),
+    );
+    if report.total_dropped() > 0 {
+        eprintln!(
+            "warning: the recorder dropped {} messages (the machine could not keep up); \
+             `kubi dataset info {}` shows where",
+            report.total_dropped(),
+            a.out.display()
+        );
+    }
+    operator_link.close().await?;
+    robot_link.close().await?;
+    rec_link.close().await?;
+    Ok(())
+}
+
+fn wait_finished(
+    events: &flume::Receiver<RecorderEvent>,
+    timeout: Duration,
+) -> Result<kubi_operator::record::EpisodeSummary> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match events.recv_timeout(left) {
+            Ok(RecorderEvent::Finished(s)) => return Ok(*s),
+            Ok(RecorderEvent::Failed(e)) => bail!("recording failed: {e}"),
+            Ok(_) => continue,
+            Err(_) => bail!("no episode finished within {timeout:?}"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn random_positions_cover_the_grid_before_repeating() {
+        let p = positions(44, &[], 3, 0.0).unwrap();
+        let mut grids: Vec<usize> = p.iter().map(|(g, _)| *g).collect();
+        grids.sort_unstable();
+        assert_eq!(grids, (0..44).collect::<Vec<_>>());
+        assert_ne!(
+            positions(5, &[], 3, 0.5).unwrap()[0].1,
+            positions(5, &[], 4, 0.5).unwrap()[0].1
+        );
+    }
+
+    #[test]
+    fn jitter_stays_in_the_cell_and_given_positions_cycle() {
+        let p = positions(6, &[7, 9], 1, 1.0).unwrap();
+        assert_eq!(p.iter().map(|(g, _)| *g).collect::<Vec<_>>(), [7, 9, 7, 9, 7, 9]);
+        for (g, c) in p {
+            let cell = scene::GRID[g];
+            assert!((c[0] - cell.x).abs() <= scene::GRID_PITCH / 2.0 + 1e-12);
+            assert!((c[1] - cell.y).abs() <= scene::GRID_PITCH / 2.0 + 1e-12);
+        }
+        assert!(positions(1, &[44], 0, 0.0).is_err());
+        assert!(positions(1, &[], 0, 1.5).is_err());
+    }
+}

@@ -1,0 +1,212 @@
+//! The tiny end-to-end loop of the models: `kubi collect` records scripted demonstrations on the
+//! simulated robot → `kubi_train.recording` reads them back as training data → `kubi_train.train`
+//! trains the small networks for a few steps from those recordings and exports ONNX → `kubi
+//! serve` serves them in its own process → `kubi run --sim` acts under the served policy over
+//! loopback Zenoh for a few seconds. Success at the task is not expected at this scale; that the
+//! robot moves under the policy, with every query answered and nothing rejected, is.
+//!
+//! Needs PyTorch in `models/train/.venv` (`cargo xtask setup --train`), hence the feature
+//! `train-e2e`; `cargo xtask test` installs it and runs this as its own step.
+#![allow(clippy::unwrap_used, clippy::print_stdout)]
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const WIDTH: &str = "448";
+const HEIGHT: &str = "252";
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The training venv's Python, with torch importable (or a panic saying how to get it).
+fn python() -> PathBuf {
+    let py = root().join("models/train/.venv/bin/python");
+    let ok = Command::new(&py)
+        .args(["-c", "import torch, onnxruntime"])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "{} cannot import torch: run `cargo xtask setup --train` (the e2e loop trains models)",
+        py.display()
+    );
+    py
+}
+
+fn run(cmd: &mut Command, what: &str) -> String {
+    let t0 = Instant::now();
+    let out = cmd.output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    println!(
+        "--- {what} ({:.1} s)\n{stdout}",
+        t0.elapsed().as_secs_f64()
+    );
+    assert!(out.status.success(), "{what} failed:\n{stdout}\n{stderr}");
+    stdout
+}
+
+/// The number right before `label` in `text` (`"… 12 replies …"` → 12 for `" replies"`).
+fn number_before(text: &str, label: &str) -> f64 {
+    let head = text
+        .split(label)
+        .next()
+        .unwrap_or_else(|| panic!("no {label:?} in {text}"));
+    head.rsplit([' ', '('])
+        .next()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no number before {label:?} in {text}"))
+}
+
+/// The number right after `label` (`"moved 0.123 rad"` → 0.123 for `"moved "`).
+fn number_after(text: &str, label: &str) -> f64 {
+    let (_, tail) = text
+        .split_once(label)
+        .unwrap_or_else(|| panic!("no {label:?} in {text}"));
+    tail.split([' ', ','])
+        .next()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no number after {label:?} in {text}"))
+}
+
+#[test]
+fn collect_train_export_serve_act() {
+    let py = python();
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("recordings");
+    let kubi = env!("CARGO_BIN_EXE_kubi");
+
+    // 1. Scripted demonstrations, recorded (three grid positions in view at the rest pose).
+    let out = run(
+        Command::new(kubi)
+            .args(["collect", "--episodes", "3", "--robot", "e2e-collect"])
+            .args(["--positions", "12,20,27", "--seed", "0"])
+            .args(["--width", WIDTH, "--height", HEIGHT])
+            .args(["--hmd-width", "360", "--hmd-height", "400", "--timeout", "60"])
+            .arg("--out")
+            .arg(&rec),
+        "kubi collect",
+    );
+    assert!(out.contains("collected 3 episodes"), "{out}");
+    let files: Vec<_> = std::fs::read_dir(&rec)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    assert_eq!(files.len(), 3, "one file per episode");
+
+    // 2. The recordings as the trainer sees them.
+    let out = run(
+        Command::new(&py)
+            .current_dir(root().join("models/train"))
+            .args(["-m", "kubi_train.recording", "--outcomes", "all"])
+            .arg(&rec),
+        "kubi_train.recording",
+    );
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["episodes"], 3);
+    assert_eq!(v["image_size"], serde_json::json!([448, 252]));
+    for s in v["summaries"].as_array().unwrap() {
+        // ~10 s episodes at 30 Hz.
+        assert!(s["frames"].as_u64().unwrap() >= 100, "{s}");
+        // Forward kinematics of the recorded joints with the mount from /tf reproduces every
+        // recorded end-effector pose: the arm actions built from the commands are in the frame
+        // of the states.
+        assert!(s["fk_check_m"].as_f64().unwrap() < 1e-5, "{s}");
+        // The operator app sent a gaze for most frames, after each frame was captured.
+        assert!(s["gaze_valid"].as_f64().unwrap() > 0.5, "{s}");
+        assert!(s["gaze_frame_age_ms"].as_f64().unwrap() > 0.0, "{s}");
+        assert_eq!(s["operator_mode"], "neck");
+    }
+
+    // 3. Train the small networks from the recordings, export, check the export.
+    let train_dir = dir.path().join("train");
+    run(
+        Command::new(&py)
+            .current_dir(root().join("models/train"))
+            .args(["-m", "kubi_train.train", "--outcomes", "all", "--size", "small"])
+            .args(["--steps", "40", "--batch", "4", "--threads", "2", "--log-every", "10"])
+            .arg("--data")
+            .arg(&rec)
+            .arg("--out")
+            .arg(&train_dir),
+        "kubi_train.train",
+    );
+    let metrics: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(train_dir.join("metrics.json")).unwrap()).unwrap();
+    let log = metrics["log"].as_array().unwrap();
+    let (first, last) = (&log[0], &log[log.len() - 1]);
+    assert_eq!(last["step"], 40);
+    // The coarse gaze starts near ln 256 and learns where the operator looks.
+    assert!(
+        last["coarse"].as_f64().unwrap() < first["coarse"].as_f64().unwrap(),
+        "coarse gaze loss did not fall: {first} → {last}"
+    );
+    let onnx = train_dir.join("onnx");
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(onnx.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["image"]["width"], 448);
+    assert_eq!(manifest["image"]["height"], 252);
+    assert_eq!(
+        manifest["info"]["trained_on"].as_str().unwrap(),
+        rec.to_str().unwrap()
+    );
+
+    // 4. Serve in its own process; the robot connects to it over loopback.
+    let mut serve = Command::new(kubi)
+        .args(["serve", "--name", "e2e", "--listen", "tcp/127.0.0.1:0"])
+        .args(["--duration", "120"])
+        .arg("--models")
+        .arg(&onnx)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(serve.stdout.take().unwrap()).lines();
+    let banner = lines.next().unwrap().unwrap();
+    println!("--- kubi serve\n{banner}");
+    let locator = banner
+        .split(" on ")
+        .nth(1)
+        .and_then(|s| s.split([',', ' ']).next())
+        .unwrap_or_else(|| panic!("no locator in {banner:?}"))
+        .to_owned();
+    assert!(locator.starts_with("tcp/127.0.0.1:"), "{locator}");
+
+    let config = dir.path().join("robot.toml");
+    std::fs::write(
+        &config,
+        "robot = \"e2e-run\"\n[link]\nlisten = [\"tcp/127.0.0.1:0\"]\n",
+    )
+    .unwrap();
+    let t0 = Instant::now();
+    let out = run(
+        Command::new(kubi)
+            .args(["run", "--sim", "--policy", "e2e", "--duration", "5"])
+            .args(["--width", WIDTH, "--height", HEIGHT, "--connect", &locator])
+            .arg("--config")
+            .arg(&config),
+        "kubi run",
+    );
+    let _ = serve.kill();
+    let _ = serve.wait();
+    assert!(t0.elapsed() < Duration::from_secs(60));
+    let replies = number_before(&out, " replies");
+    let errors = number_before(&out, " errors");
+    let steps = number_before(&out, " steps commanded");
+    let neck = number_after(&out, "neck moved ");
+    let tool = number_after(&out, "tool moved ");
+    // 5 s of 30 Hz frames, one query in flight: a reply per small-model inference (~10 ms).
+    assert!(replies >= 30.0, "{out}");
+    assert_eq!(errors, 0.0, "{out}");
+    assert!(steps >= 60.0, "{out}");
+    // Trained on demonstrations, the policy's targets are poses the arm can reach and neck
+    // motions the expert made: the robot moves.
+    assert!(
+        neck > 0.01 || tool > 0.005,
+        "the robot did not move under the policy: {out}"
+    );
+}
