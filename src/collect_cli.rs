@@ -69,9 +69,17 @@ pub struct CollectArgs {
 
 /// Apple positions for `n` episodes: the given grid positions cycled, or a seeded shuffle of
 /// all 44 (each used once before any repeats); each jittered inside its cell.
-pub fn positions(n: usize, given: &[usize], seed: u64, jitter: f64) -> Result<Vec<(usize, [f64; 3])>> {
+pub fn positions(
+    n: usize,
+    given: &[usize],
+    seed: u64,
+    jitter: f64,
+) -> Result<Vec<(usize, [f64; 3])>> {
     if let Some(bad) = given.iter().find(|&&p| p >= scene::GRID.len()) {
-        bail!("--positions: {bad} is not a grid position (0..{})", scene::GRID.len());
+        bail!(
+            "--positions: {bad} is not a grid position (0..{})",
+            scene::GRID.len()
+        );
     }
     if !(0.0..=1.0).contains(&jitter) {
         bail!("--jitter must be within 0..1");
@@ -147,7 +155,10 @@ pub async fn run(a: CollectArgs) -> Result<()> {
     let operator_link = Link::open(&LinkConfig::loopback_connect(&both))
         .await
         .context("opening the operator's session")?;
-    if !operator_link.wait_for_peers(2, Duration::from_secs(10)).await {
+    if !operator_link
+        .wait_for_peers(2, Duration::from_secs(10))
+        .await
+    {
         bail!("the recorder, robot and operator sessions did not connect on loopback");
     }
 
@@ -284,6 +295,7 @@ fn wait_finished(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
@@ -302,7 +314,10 @@ mod tests {
     #[test]
     fn jitter_stays_in_the_cell_and_given_positions_cycle() {
         let p = positions(6, &[7, 9], 1, 1.0).unwrap();
-        assert_eq!(p.iter().map(|(g, _)| *g).collect::<Vec<_>>(), [7, 9, 7, 9, 7, 9]);
+        assert_eq!(
+            p.iter().map(|(g, _)| *g).collect::<Vec<_>>(),
+            [7, 9, 7, 9, 7, 9]
+        );
         for (g, c) in p {
             let cell = scene::GRID[g];
             assert!((c[0] - cell.x).abs() <= scene::GRID_PITCH / 2.0 + 1e-12);

@@ -31,11 +31,14 @@ Built so far:
                 OpenXR (feature `openxr`): compiles, never run on a headset, not wired here
   record        MCAP recording (Foxglove schemas), replay, episode control, dataset info/repair
                 (`kubi record|replay|episode|dataset`)
-  policy        inference server (`kubi serve`), the sim robot under a policy (`kubi run --sim`)
-  models        PyTorch nets + ONNX export in models/train (`python -m kubi_train.train`; trains on
-                synthetic data only so far), Rust ort pipeline
+  policy        inference server batching several robots (`kubi serve`), the sim robot under a
+                policy (`kubi run --sim`)
+  models        PyTorch nets + ONNX export in models/train; training from MCAP recordings
+                (`python -m kubi_train.train --data DIR`); scripted demonstrations on the sim
+                robot (`kubi collect`); Rust ort pipeline
 Not built yet (arrive with their issues; no subcommand pretends otherwise):
-  models        reading MCAP recordings for training, data collection (`kubi collect`)";
+  robot         real UR5 / Dynamixel / UVC drivers
+  operator      OpenXR in `kubi operator` (the module exists, never run on a headset)";
 
 #[derive(Debug, Parser)]
 #[command(name = "kubi", version, about = "Teach a robot with an active neck over Zenoh, then let it act on its own.", after_help = STATUS)]

@@ -48,6 +48,10 @@ pub struct ServeArgs {
     /// ONNX Runtime intra-op threads per graph (default: ONNX Runtime's).
     #[arg(long)]
     threads: Option<usize>,
+    /// Most observations run through the models together: requests from several robots
+    /// that are waiting when the models become free share one run (1: no batching).
+    #[arg(long, default_value_t = kubi_models::server::ServerOptions::default().max_batch)]
+    max_batch: usize,
     /// Stop after this many seconds.
     #[arg(long)]
     duration: Option<f64>,
@@ -119,9 +123,21 @@ async fn serve(a: ServeArgs) -> Result<()> {
     })
     .await
     .context("opening the Zenoh session")?;
-    let server = PolicyServer::start(&link, &name, pipeline).await?;
+    if a.max_batch == 0 {
+        bail!("--max-batch must be at least 1");
+    }
+    let server = PolicyServer::start_with(
+        &link,
+        &name,
+        pipeline,
+        kubi_models::server::ServerOptions {
+            max_batch: a.max_batch,
+        },
+    )
+    .await?;
     println!(
-        "kubi serve: policy {name:?} ({variant:?}, {w}×{h} images, CPU) on {} as {}. Ctrl-C stops.",
+        "kubi serve: policy {name:?} ({variant:?}, {w}×{h} images, CPU, batches of up to {}) on {} as {}. Ctrl-C stops.",
+        a.max_batch,
         link.locators().await.join(", "),
         server.keys().query()
     );
@@ -145,8 +161,11 @@ async fn serve(a: ServeArgs) -> Result<()> {
         .load(Ordering::Relaxed)
         .checked_div(served)
         .unwrap_or(0);
+    let batches = stats.batches.load(Ordering::Relaxed);
     println!(
-        "stopped: {served} served (mean inference {mean} µs), {} error replies, {refused} malformed payloads refused",
+        "stopped: {served} served in {batches} runs of the models (largest batch {}; mean \
+         inference {mean} µs), {} error replies, {refused} malformed payloads refused",
+        stats.max_batch_seen.load(Ordering::Relaxed),
         stats.errors()
     );
     link.close().await?;

@@ -41,10 +41,7 @@ fn run(cmd: &mut Command, what: &str) -> String {
     let out = cmd.output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
     let stderr = String::from_utf8_lossy(&out.stderr);
-    println!(
-        "--- {what} ({:.1} s)\n{stdout}",
-        t0.elapsed().as_secs_f64()
-    );
+    println!("--- {what} ({:.1} s)\n{stdout}", t0.elapsed().as_secs_f64());
     assert!(out.status.success(), "{what} failed:\n{stdout}\n{stderr}");
     stdout
 }
@@ -85,7 +82,14 @@ fn collect_train_export_serve_act() {
             .args(["collect", "--episodes", "3", "--robot", "e2e-collect"])
             .args(["--positions", "12,20,27", "--seed", "0"])
             .args(["--width", WIDTH, "--height", HEIGHT])
-            .args(["--hmd-width", "360", "--hmd-height", "400", "--timeout", "60"])
+            .args([
+                "--hmd-width",
+                "360",
+                "--hmd-height",
+                "400",
+                "--timeout",
+                "60",
+            ])
             .arg("--out")
             .arg(&rec),
         "kubi collect",
@@ -127,8 +131,24 @@ fn collect_train_export_serve_act() {
     run(
         Command::new(&py)
             .current_dir(root().join("models/train"))
-            .args(["-m", "kubi_train.train", "--outcomes", "all", "--size", "small"])
-            .args(["--steps", "40", "--batch", "4", "--threads", "2", "--log-every", "10"])
+            .args([
+                "-m",
+                "kubi_train.train",
+                "--outcomes",
+                "all",
+                "--size",
+                "small",
+            ])
+            .args([
+                "--steps",
+                "40",
+                "--batch",
+                "4",
+                "--threads",
+                "2",
+                "--log-every",
+                "10",
+            ])
             .arg("--data")
             .arg(&rec)
             .arg("--out")

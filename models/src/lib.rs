@@ -29,5 +29,7 @@ pub mod testimage;
 pub use ensemble::TemporalEnsemble;
 pub use error::ModelError;
 pub use manifest::{Manifest, ManifestError, Variant};
-pub use pipeline::{EyeGaze, Pipeline, PipelineOptions, PolicyState, PolicyStep, StepTimings};
+pub use pipeline::{
+    EyeGaze, Pipeline, PipelineOptions, PolicyInput, PolicyState, PolicyStep, StepTimings,
+};
 pub use preprocess::RgbImage;

@@ -14,8 +14,12 @@ use serde::{Deserialize, Serialize};
 use crate::crop::CROP;
 use crate::gaze::GRID;
 
-/// The contract version this crate implements (`kubi_train.contract.CONTRACT_VERSION`).
-pub const CONTRACT_VERSION: u32 = 1;
+/// The contract version this crate implements (`kubi_train.contract.CONTRACT_VERSION`). 2: every
+/// graph's first axis is a dynamic batch axis ([`BATCH_AXIS`] in the shapes); 1 had batch 1.
+pub const CONTRACT_VERSION: u32 = 2;
+
+/// The batch axis as the manifest writes it: any size (ONNX's dynamic dimension).
+pub const BATCH_AXIS: i64 = -1;
 /// ACT's chunk: 50 arm poses (10-D each).
 pub const ARM_CHUNK: usize = 50;
 pub const ARM_DIM: usize = 10;
@@ -161,8 +165,9 @@ fn tensor(name: &str, shape: &[i64], dtype: DType) -> TensorSpec {
 
 /// The graphs the contract expects for a variant and image size (`kubi_train.export.graph_specs`).
 pub fn expected_graphs(variant: Variant, image: ImageSize) -> Graphs {
-    let full = [1, i64::from(image.height), i64::from(image.width), 3];
-    let crop = [1, i64::from(CROP), i64::from(CROP), 3];
+    let b = BATCH_AXIS;
+    let full = [b, i64::from(image.height), i64::from(image.width), 3];
+    let crop = [b, i64::from(CROP), i64::from(CROP), 3];
     let s = state_dim(variant) as i64;
     let spec = |file: &str, inputs, outputs| GraphSpec {
         file: file.into(),
@@ -173,23 +178,23 @@ pub fn expected_graphs(variant: Variant, image: ImageSize) -> Graphs {
         gaze_coarse: spec(
             "gaze_coarse.onnx",
             vec![tensor("image", &full, DType::Uint8)],
-            vec![tensor("logits", &[1, (GRID * GRID) as i64], DType::Float32)],
+            vec![tensor("logits", &[b, (GRID * GRID) as i64], DType::Float32)],
         ),
         gaze_fine: spec(
             "gaze_fine.onnx",
             vec![tensor("crop", &crop, DType::Uint8)],
-            vec![tensor("xy", &[1, 2], DType::Float32)],
+            vec![tensor("xy", &[b, 2], DType::Float32)],
         ),
         act: spec(
             "act.onnx",
             vec![
                 tensor("left", &crop, DType::Uint8),
                 tensor("right", &crop, DType::Uint8),
-                tensor("state", &[1, s], DType::Float32),
+                tensor("state", &[b, s], DType::Float32),
             ],
             vec![tensor(
                 "arm_chunk",
-                &[1, ARM_CHUNK as i64, ARM_DIM as i64],
+                &[b, ARM_CHUNK as i64, ARM_DIM as i64],
                 DType::Float32,
             )],
         ),
@@ -202,7 +207,7 @@ pub fn expected_graphs(variant: Variant, image: ImageSize) -> Graphs {
                 ],
                 vec![tensor(
                     "neck_chunk",
-                    &[1, NECK_CHUNK as i64, NECK_DIM as i64],
+                    &[b, NECK_CHUNK as i64, NECK_DIM as i64],
                     DType::Float32,
                 )],
             )
@@ -422,15 +427,15 @@ mod tests {
     #[test]
     fn version_mismatch_is_reported_first() {
         let e = edit(|v| {
-            v["contract_version"] = 2.into();
+            v["contract_version"] = 3.into();
             v["future_field"] = 1.into();
         });
         assert!(
             matches!(
                 e,
                 Err(ManifestError::Version {
-                    found: 2,
-                    supported: 1
+                    found: 3,
+                    supported: 2
                 })
             ),
             "{e:?}"

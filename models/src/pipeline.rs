@@ -115,7 +115,8 @@ impl PolicyStep {
 struct Graph {
     name: &'static str,
     session: Session,
-    output_len: usize,
+    /// Values of the first output per batch item.
+    item_len: usize,
 }
 
 impl std::fmt::Debug for Graph {
@@ -168,22 +169,27 @@ impl Graph {
                 ),
             });
         }
-        let output_len = spec
+        // Values per batch item: the output's shape after the batch axis.
+        let item_len = spec
             .outputs
             .first()
-            .map(|t| t.shape.iter().product::<i64>())
+            .map(|t| t.shape.iter().skip(1).product::<i64>())
             .and_then(|n| usize::try_from(n).ok())
             .unwrap_or(0);
         Ok(Graph {
             name,
             session,
-            output_len,
+            item_len,
         })
     }
 
-    /// Run with `inputs` (in the manifest's order) and copy out the first output, checking its
-    /// length and that it is finite.
-    fn run(&mut self, inputs: Vec<SessionInputValue<'_>>) -> Result<Vec<f32>, ModelError> {
+    /// Run `batch` items with `inputs` (in the manifest's order) and copy out the first output,
+    /// checking its length. Finiteness is checked per item by the caller.
+    fn run(
+        &mut self,
+        inputs: Vec<SessionInputValue<'_>>,
+        batch: usize,
+    ) -> Result<Vec<f32>, ModelError> {
         let name = self.name;
         let outputs = self
             .session
@@ -192,20 +198,32 @@ impl Graph {
         let (_, data) = outputs[0]
             .try_extract_tensor::<f32>()
             .map_err(ModelError::runtime(format!("reading {name}'s output")))?;
-        if data.len() != self.output_len {
+        if data.len() != self.item_len * batch {
             return Err(ModelError::Graph {
                 graph: name,
                 reason: format!(
-                    "output has {} values, expected {}",
+                    "output has {} values for a batch of {batch}, expected {}",
                     data.len(),
-                    self.output_len
+                    self.item_len * batch
                 ),
             });
         }
-        if data.iter().any(|v| !v.is_finite()) {
-            return Err(ModelError::NonFiniteOutput { graph: name });
-        }
         Ok(data.to_vec())
+    }
+
+    /// [`Graph::run`] for one item, all of whose output must be finite.
+    fn run_one(&mut self, inputs: Vec<SessionInputValue<'_>>) -> Result<Vec<f32>, ModelError> {
+        let out = self.run(inputs, 1)?;
+        finite_output(self.name, &out)?;
+        Ok(out)
+    }
+}
+
+fn finite_output(graph: &'static str, values: &[f32]) -> Result<(), ModelError> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(ModelError::NonFiniteOutput { graph })
     }
 }
 
@@ -218,8 +236,15 @@ fn image_input<'a>(
     Ok(t.into())
 }
 
+/// One observation of a batch ([`Pipeline::infer_batch`]).
+#[derive(Debug, Clone, Copy)]
+pub struct PolicyInput<'a> {
+    pub left: RgbImage<'a>,
+    pub right: RgbImage<'a>,
+    pub state: PolicyState,
+}
+
 /// The loaded policy: the manifest and one ONNX Runtime session per graph.
-#[derive(Debug)]
 pub struct Pipeline {
     dir: PathBuf,
     manifest: Manifest,
@@ -228,9 +253,26 @@ pub struct Pipeline {
     act: Graph,
     neck: Option<Graph>,
     crops: [Vec<u8>; 2],
+    /// Batch buffers, kept between calls: full images (every left, then every right), fine
+    /// crops (same order), foveal crops (left, right).
+    full_buf: Vec<u8>,
+    fine_buf: Vec<u8>,
+    fov_buf: [Vec<u8>; 2],
+}
+
+impl std::fmt::Debug for Pipeline {
+    // Not derived: it would print the pixel buffers.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Pipeline")
+            .field("dir", &self.dir)
+            .field("variant", &self.manifest.variant)
+            .field("image", &self.image_size())
+            .finish_non_exhaustive()
+    }
 }
 
 const CROP_LEN: usize = (CROP as usize) * (CROP as usize) * 3;
+const LOGITS: usize = crate::gaze::GRID * crate::gaze::GRID;
 
 impl Pipeline {
     /// Open `dir/manifest.json` and its graphs with default options.
@@ -260,6 +302,9 @@ impl Pipeline {
             act,
             neck,
             crops: [vec![0; CROP_LEN], vec![0; CROP_LEN]],
+            full_buf: Vec::new(),
+            fine_buf: Vec::new(),
+            fov_buf: [Vec::new(), Vec::new()],
         })
     }
 
@@ -276,9 +321,9 @@ impl Pipeline {
         (self.manifest.image.width, self.manifest.image.height)
     }
 
-    fn full_shape(&self) -> [usize; 4] {
+    fn full_shape(&self, batch: usize) -> [usize; 4] {
         let (w, h) = self.image_size();
-        [1, h as usize, w as usize, 3]
+        [batch, h as usize, w as usize, 3]
     }
 
     fn check_image(&self, eye: &'static str, image: &RgbImage<'_>) -> Result<(), ModelError> {
@@ -290,8 +335,8 @@ impl Pipeline {
     /// The coarse gaze logits (256, row-major patches) of one full image.
     pub fn gaze_coarse(&mut self, image: &RgbImage<'_>) -> Result<Vec<f32>, ModelError> {
         self.check_image("gaze_coarse", image)?;
-        let input = image_input(self.full_shape(), image.data, "gaze_coarse input")?;
-        self.coarse.run(vec![input])
+        let input = image_input(self.full_shape(1), image.data, "gaze_coarse input")?;
+        self.coarse.run_one(vec![input])
     }
 
     /// The fine gaze `(x, y)` in a 224×224 crop (HWC RGB8).
@@ -299,7 +344,7 @@ impl Pipeline {
         let img = RgbImage::new(CROP, CROP, crop)?;
         let side = CROP as usize;
         let input = image_input([1, side, side, 3], img.data, "gaze_fine input")?;
-        let out = self.fine.run(vec![input])?;
+        let out = self.fine.run_one(vec![input])?;
         Ok([out[0], out[1]])
     }
 
@@ -323,12 +368,8 @@ impl Pipeline {
                 .map_err(ModelError::runtime("act state"))?
                 .into(),
         ];
-        let out = self.act.run(inputs)?;
-        let mut chunk = [[0.0; ARM_DIM]; ARM_CHUNK];
-        for (dst, src) in chunk.iter_mut().zip(out.chunks_exact(ARM_DIM)) {
-            dst.copy_from_slice(src);
-        }
-        Ok(chunk)
+        let out = self.act.run_one(inputs)?;
+        Ok(arm_chunk_of(&out))
     }
 
     /// The neck chunk from the two full images (`None` for the no-neck variant).
@@ -339,7 +380,7 @@ impl Pipeline {
     ) -> Result<Option<[[f32; NECK_DIM]; NECK_CHUNK]>, ModelError> {
         self.check_image("left", left)?;
         self.check_image("right", right)?;
-        let shape = self.full_shape();
+        let shape = self.full_shape(1);
         let Some(graph) = self.neck.as_mut() else {
             return Ok(None);
         };
@@ -347,24 +388,14 @@ impl Pipeline {
             image_input(shape, left.data, "neck left")?,
             image_input(shape, right.data, "neck right")?,
         ];
-        let out = graph.run(inputs)?;
-        let mut chunk = [[0.0; NECK_DIM]; NECK_CHUNK];
-        for (dst, src) in chunk.iter_mut().zip(out.chunks_exact(NECK_DIM)) {
-            dst.copy_from_slice(src);
-        }
-        Ok(Some(chunk))
+        let out = graph.run_one(inputs)?;
+        Ok(Some(neck_chunk_of(&out)))
     }
 
     /// One eye's two-stage gaze (coarse → crop → fine → Eq. 1–2); `fov_origin` is left (0, 0).
     pub fn gaze_eye(&mut self, image: &RgbImage<'_>) -> Result<EyeGaze, ModelError> {
         let logits = self.gaze_coarse(image)?;
-        let k = argmax(&logits).ok_or(ModelError::NonFiniteOutput {
-            graph: "gaze_coarse",
-        })?;
-        let patch = Patch::from_index(k).ok_or_else(|| ModelError::Graph {
-            graph: "gaze_coarse",
-            reason: format!("argmax {k} outside the grid"),
-        })?;
+        let (k, patch) = patch_of(&logits)?;
         let (w, h) = self.image_size();
         let origin = patch.crop_origin(w, h);
         let mut crop = std::mem::take(&mut self.crops[0]);
@@ -382,80 +413,301 @@ impl Pipeline {
         })
     }
 
-    /// The whole pipeline for one observation.
+    /// The whole pipeline for one observation ([`Pipeline::infer_batch`] with one).
     pub fn infer(
         &mut self,
         left: &RgbImage<'_>,
         right: &RgbImage<'_>,
         state: &PolicyState,
     ) -> Result<PolicyStep, ModelError> {
-        let t0 = Instant::now();
-        self.check_image("left", left)?;
-        self.check_image("right", right)?;
-        check_state(&state.ee_pose, ARM_DIM)?;
-        let neck = match (self.manifest.variant, state.neck) {
+        let input = PolicyInput {
+            left: *left,
+            right: *right,
+            state: *state,
+        };
+        self.infer_batch(&[input])?
+            .pop()
+            .unwrap_or(Err(ModelError::Graph {
+                graph: "pipeline",
+                reason: "a batch of one gave no answer".into(),
+            }))
+    }
+
+    /// Checks one observation; the neck angles ACT gets (neck variant).
+    fn check_input(&self, input: &PolicyInput<'_>) -> Result<Option<[f32; NECK_DIM]>, ModelError> {
+        self.check_image("left", &input.left)?;
+        self.check_image("right", &input.right)?;
+        check_state(&input.state.ee_pose, ARM_DIM)?;
+        match (self.manifest.variant, input.state.neck) {
             (Variant::Neck, Some(n)) => {
                 check_finite(&n, 14)?;
-                Some(n)
+                Ok(Some(n))
             }
-            (Variant::Neck, None) => {
-                return Err(ModelError::NeckMismatch(
-                    "predicts the neck and needs the neck angles in its state",
-                ));
+            (Variant::Neck, None) => Err(ModelError::NeckMismatch(
+                "predicts the neck and needs the neck angles in its state",
+            )),
+            (Variant::NoNeck, _) => Ok(None),
+        }
+    }
+
+    /// The whole pipeline for several observations at once: every graph runs once on the
+    /// batch (the coarse and fine gaze on both eyes of every observation together). Each
+    /// answer is the same as [`Pipeline::infer`] on that observation alone, up to ONNX
+    /// Runtime's batch-size-dependent kernels (float rounding; `tests/batch.rs`).
+    ///
+    /// Per observation: an input the models cannot take (wrong size, non-finite state) or a
+    /// non-finite output gets its own error and does not disturb the others. The outer error is
+    /// a failure of the batch as a whole (a graph that does not run). Every observation's
+    /// `timings` are the batch's.
+    pub fn infer_batch(
+        &mut self,
+        inputs: &[PolicyInput<'_>],
+    ) -> Result<Vec<Result<PolicyStep, ModelError>>, ModelError> {
+        let t0 = Instant::now();
+        let mut results: Vec<Option<Result<PolicyStep, ModelError>>> =
+            inputs.iter().map(|_| None).collect();
+        let mut ok: Vec<(usize, Option<[f32; NECK_DIM]>)> = Vec::with_capacity(inputs.len());
+        for (k, input) in inputs.iter().enumerate() {
+            match self.check_input(input) {
+                Ok(neck) => ok.push((k, neck)),
+                Err(e) => results[k] = Some(Err(e)),
             }
-            (Variant::NoNeck, _) => None,
+        }
+        if !ok.is_empty() {
+            let mut full = std::mem::take(&mut self.full_buf);
+            let mut fine = std::mem::take(&mut self.fine_buf);
+            let mut fov = std::mem::take(&mut self.fov_buf);
+            let steps = self.run_batch(inputs, &ok, t0, &mut full, &mut fine, &mut fov);
+            self.full_buf = full;
+            self.fine_buf = fine;
+            self.fov_buf = fov;
+            for ((k, _), step) in ok.iter().zip(steps?) {
+                results[*k] = Some(step);
+            }
+        }
+        Ok(results.into_iter().flatten().collect())
+    }
+
+    fn run_batch(
+        &mut self,
+        inputs: &[PolicyInput<'_>],
+        ok: &[(usize, Option<[f32; NECK_DIM]>)],
+        t0: Instant,
+        full: &mut Vec<u8>,
+        fine: &mut Vec<u8>,
+        fov: &mut [Vec<u8>; 2],
+    ) -> Result<Vec<Result<PolicyStep, ModelError>>, ModelError> {
+        let n = ok.len();
+        let (w, h) = self.image_size();
+        let eye_image = |e: usize| {
+            let input = &inputs[ok[e % n].0];
+            if e < n { input.left } else { input.right }
         };
+
+        // Full images of the batch: every left, then every right (the neck's two inputs are
+        // the two halves).
+        let t_copy = Instant::now();
+        full.clear();
+        for e in 0..2 * n {
+            full.extend_from_slice(eye_image(e).data);
+        }
+        let mut pre_us = micros(t_copy);
+
+        // Two-stage gaze on all 2n eye images.
         let t_gaze = Instant::now();
-        let mut eyes = [self.gaze_eye(left)?, self.gaze_eye(right)?];
+        let logits = self.coarse.run(
+            vec![image_input(
+                self.full_shape(2 * n),
+                full,
+                "gaze_coarse input",
+            )?],
+            2 * n,
+        )?;
+        let mut failed: Vec<Option<ModelError>> = (0..n).map(|_| None).collect();
+        let mut patches = Vec::with_capacity(2 * n);
+        fine.resize(2 * n * CROP_LEN, 0);
+        for e in 0..2 * n {
+            let (k, patch) = match patch_of(&logits[e * LOGITS..(e + 1) * LOGITS]) {
+                Ok(p) => p,
+                Err(err) => {
+                    failed[e % n].get_or_insert(err);
+                    // Any patch keeps the batch's layout; this answer is discarded.
+                    (0, Patch { i: 0, j: 0 })
+                }
+            };
+            let origin = patch.crop_origin(w, h);
+            copy_crop(
+                &eye_image(e),
+                origin,
+                &mut fine[e * CROP_LEN..(e + 1) * CROP_LEN],
+            );
+            patches.push((k, patch, origin));
+        }
+        let side = CROP as usize;
+        let xy = self.fine.run(
+            vec![image_input(
+                [2 * n, side, side, 3],
+                fine,
+                "gaze_fine input",
+            )?],
+            2 * n,
+        )?;
         let gaze_us = micros(t_gaze);
 
+        // ACT's inputs: states and foveal crops at the predicted gaze.
         let t_pre = Instant::now();
-        let gaze = [
-            eyes[0].gaze[0],
-            eyes[0].gaze[1],
-            eyes[1].gaze[0],
-            eyes[1].gaze[1],
-        ];
-        let mut st: Vec<f32> = Vec::with_capacity(16);
-        st.extend_from_slice(&state.ee_pose);
-        st.extend_from_slice(&gaze);
-        if let Some(n) = neck {
-            st.extend_from_slice(&n);
+        let s_dim = self.manifest.state_dim();
+        let mut states: Vec<f32> = Vec::with_capacity(n * s_dim);
+        let mut eyes: Vec<[EyeGaze; 2]> = Vec::with_capacity(n);
+        for f in fov.iter_mut() {
+            f.resize(n * CROP_LEN, 0);
         }
-        let [mut fl, mut fr] = std::mem::take(&mut self.crops);
-        eyes[0].fov_origin = foveal_crop(left, gaze[0], gaze[1], &mut fl);
-        eyes[1].fov_origin = foveal_crop(right, gaze[2], gaze[3], &mut fr);
-        let checks = t_gaze.duration_since(t0).as_micros();
-        let pre_us = micros(t_pre).saturating_add(u32::try_from(checks).unwrap_or(u32::MAX));
+        for (b, &(k, neck)) in ok.iter().enumerate() {
+            let mut pair = [EyeGaze {
+                patch: 0,
+                crop_origin: (0, 0),
+                fine_xy: [0.0; 2],
+                gaze: [w as f32 / 2.0, h as f32 / 2.0],
+                fov_origin: (0, 0),
+            }; 2];
+            for (eye, g) in pair.iter_mut().enumerate() {
+                let e = eye * n + b;
+                let fxy = [xy[2 * e], xy[2 * e + 1]];
+                let (patch_k, patch, origin) = patches[e];
+                if finite_output("gaze_fine", &fxy).is_err() {
+                    failed[b].get_or_insert(ModelError::NonFiniteOutput { graph: "gaze_fine" });
+                } else if failed[b].is_none() {
+                    let (gx, gy) = eq1_2(patch, fxy[0], fxy[1], w, h);
+                    *g = EyeGaze {
+                        patch: patch_k,
+                        crop_origin: origin,
+                        fine_xy: fxy,
+                        gaze: [gx, gy],
+                        fov_origin: (0, 0),
+                    };
+                }
+                let image = if eye == 0 {
+                    inputs[k].left
+                } else {
+                    inputs[k].right
+                };
+                g.fov_origin = foveal_crop(
+                    &image,
+                    g.gaze[0],
+                    g.gaze[1],
+                    &mut fov[eye][b * CROP_LEN..(b + 1) * CROP_LEN],
+                );
+            }
+            states.extend_from_slice(&inputs[k].state.ee_pose);
+            states.extend_from_slice(&[
+                pair[0].gaze[0],
+                pair[0].gaze[1],
+                pair[1].gaze[0],
+                pair[1].gaze[1],
+            ]);
+            if let Some(nk) = neck {
+                states.extend_from_slice(&nk);
+            }
+            eyes.push(pair);
+        }
+        pre_us = pre_us.saturating_add(micros(t_pre));
 
         let t_act = Instant::now();
-        let arm = self.act(&fl, &fr, &st);
-        self.crops = [fl, fr];
-        let arm_chunk = arm?;
+        let act_inputs = vec![
+            image_input([n, side, side, 3], &fov[0], "act left")?,
+            image_input([n, side, side, 3], &fov[1], "act right")?,
+            TensorRef::from_array_view(([n, s_dim], states.as_slice()))
+                .map_err(ModelError::runtime("act state"))?
+                .into(),
+        ];
+        let arm = self.act.run(act_inputs, n)?;
         let act_us = micros(t_act);
 
         let t_neck = Instant::now();
-        let neck_chunk = self.neck(left, right)?;
-        let neck_us = if neck_chunk.is_some() {
+        let half = full.len() / 2;
+        let shape = self.full_shape(n);
+        let neck_out = match self.neck.as_mut() {
+            Some(graph) => {
+                let inputs = vec![
+                    image_input(shape, &full[..half], "neck left")?,
+                    image_input(shape, &full[half..], "neck right")?,
+                ];
+                Some(graph.run(inputs, n)?)
+            }
+            None => None,
+        };
+        let neck_us = if neck_out.is_some() {
             micros(t_neck)
         } else {
             0
         };
-        Ok(PolicyStep {
-            arm_chunk,
-            neck_chunk,
-            gaze,
-            eyes,
-            state: st,
-            timings: StepTimings {
-                gaze_us,
-                act_us,
-                neck_us,
-                preprocess_us: pre_us,
-                total_us: micros(t0),
-            },
-        })
+
+        let timings = StepTimings {
+            gaze_us,
+            act_us,
+            neck_us,
+            preprocess_us: pre_us,
+            total_us: micros(t0),
+        };
+        let arm_len = ARM_CHUNK * ARM_DIM;
+        let neck_len = NECK_CHUNK * NECK_DIM;
+        let mut out = Vec::with_capacity(n);
+        for (b, (eyes, fail)) in eyes.into_iter().zip(failed).enumerate() {
+            let arm_b = &arm[b * arm_len..(b + 1) * arm_len];
+            let neck_b = neck_out
+                .as_ref()
+                .map(|v| &v[b * neck_len..(b + 1) * neck_len]);
+            let state = states[b * s_dim..(b + 1) * s_dim].to_vec();
+            let step = match fail {
+                Some(e) => Err(e),
+                None => finite_output("act", arm_b)
+                    .and_then(|()| neck_b.map_or(Ok(()), |v| finite_output("neck", v)))
+                    .map(|()| PolicyStep {
+                        arm_chunk: arm_chunk_of(arm_b),
+                        neck_chunk: neck_b.map(neck_chunk_of),
+                        gaze: [
+                            eyes[0].gaze[0],
+                            eyes[0].gaze[1],
+                            eyes[1].gaze[0],
+                            eyes[1].gaze[1],
+                        ],
+                        eyes,
+                        state,
+                        timings,
+                    }),
+            };
+            out.push(step);
+        }
+        Ok(out)
     }
+}
+
+/// The argmax patch of 256 logits (first maximum on ties; a NaN is an error).
+fn patch_of(logits: &[f32]) -> Result<(usize, Patch), ModelError> {
+    let k = argmax(logits).ok_or(ModelError::NonFiniteOutput {
+        graph: "gaze_coarse",
+    })?;
+    let patch = Patch::from_index(k).ok_or_else(|| ModelError::Graph {
+        graph: "gaze_coarse",
+        reason: format!("argmax {k} outside the grid"),
+    })?;
+    Ok((k, patch))
+}
+
+fn arm_chunk_of(values: &[f32]) -> [[f32; ARM_DIM]; ARM_CHUNK] {
+    let mut chunk = [[0.0; ARM_DIM]; ARM_CHUNK];
+    for (dst, src) in chunk.iter_mut().zip(values.chunks_exact(ARM_DIM)) {
+        dst.copy_from_slice(src);
+    }
+    chunk
+}
+
+fn neck_chunk_of(values: &[f32]) -> [[f32; NECK_DIM]; NECK_CHUNK] {
+    let mut chunk = [[0.0; NECK_DIM]; NECK_CHUNK];
+    for (dst, src) in chunk.iter_mut().zip(values.chunks_exact(NECK_DIM)) {
+        dst.copy_from_slice(src);
+    }
+    chunk
 }
 
 fn micros(t: Instant) -> u32 {

@@ -4,10 +4,12 @@
 //! Zenoh's callback only decodes and queues (that is `kubi_link::QueryServer`: undecodable or
 //! invalid payloads are answered with an error there and counted in its drop counters, a full
 //! queue answers "busy"). One dedicated thread owns the [`Pipeline`] and runs ONNX Runtime
-//! (blocking) on each queued observation. The exported graphs are batch-1 (fixed `[1, …]`
-//! shapes, see `docs/models.md`), so concurrent requests from several robots are served one
-//! after another in arrival order; `PolicyTimings::queue_us` says how long each waited and
-//! `batch_size` is always 1.
+//! (blocking). **Batching**: when it takes the next query it also takes every other query
+//! already waiting, up to [`ServerOptions::max_batch`], and runs them as one batch
+//! ([`Pipeline::infer_batch`]; the graphs have a dynamic batch axis). It never waits for a batch
+//! to fill: a lone robot is answered at once, and several robots share each run of the models
+//! that their requests overlap. `PolicyTimings::queue_us` says how long each waited and
+//! `batch_size` how many observations shared its run.
 //!
 //! Observations that decode but cannot be run (JPEGs that do not decode, an image size the
 //! models do not take, non-finite state, a model failure) get an error reply whose text starts
@@ -29,11 +31,26 @@ use kubi_protocol::messages::{Observation, PolicyOutput};
 use kubi_protocol::time::now_ns;
 
 use crate::error::ModelError;
-use crate::pipeline::{Pipeline, PolicyState};
+use crate::pipeline::{Pipeline, PolicyInput, PolicyState};
 use crate::preprocess::RgbImage;
 
 /// Queries waiting for the inference thread before new ones are answered "busy".
 pub const QUEUE_CAPACITY: usize = 16;
+
+/// How the server batches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServerOptions {
+    /// Most observations run together (1: no batching).
+    pub max_batch: usize,
+}
+
+impl Default for ServerOptions {
+    /// Batches of up to 8: more robots than one inference server usually serves, and within
+    /// the request queue ([`QUEUE_CAPACITY`]).
+    fn default() -> Self {
+        ServerOptions { max_batch: 8 }
+    }
+}
 
 /// Errors starting the server.
 #[derive(Debug, thiserror::Error)]
@@ -99,6 +116,10 @@ pub struct ServerStats {
     pub model_errors: AtomicU64,
     /// Replies Zenoh refused (the querier gone).
     pub reply_failures: AtomicU64,
+    /// Runs of the models (one per batch).
+    pub batches: AtomicU64,
+    /// Largest batch run so far.
+    pub max_batch_seen: AtomicU64,
     /// Sum of the pipeline's inference time, µs (for means).
     pub inference_us_total: AtomicU64,
 }
@@ -132,6 +153,16 @@ impl PolicyServer {
         name: &str,
         pipeline: Pipeline,
     ) -> Result<PolicyServer, ServerError> {
+        Self::start_with(link, name, pipeline, ServerOptions::default()).await
+    }
+
+    /// [`PolicyServer::start`] with batching options.
+    pub async fn start_with(
+        link: &Link,
+        name: &str,
+        pipeline: Pipeline,
+        opts: ServerOptions,
+    ) -> Result<PolicyServer, ServerError> {
         let keys = PolicyKeys::new(name)?;
         let handle = tokio::runtime::Handle::try_current()
             .map_err(|e| ServerError::Runtime(e.to_string()))?;
@@ -144,7 +175,7 @@ impl PolicyServer {
         let (t_stop, t_stats) = (stop.clone(), stats.clone());
         let thread = std::thread::Builder::new()
             .name(format!("kubi-serve-{name}"))
-            .spawn(move || serve_loop(handle, server, pipeline, t_stop, t_stats))
+            .spawn(move || serve_loop(handle, server, pipeline, opts, t_stop, t_stats))
             .map_err(ServerError::Thread)?;
         Ok(PolicyServer {
             keys,
@@ -196,37 +227,116 @@ fn serve_loop(
     rt: tokio::runtime::Handle,
     server: QueryServer<Observation, PolicyOutput>,
     mut pipeline: Pipeline,
+    opts: ServerOptions,
     stop: Arc<AtomicBool>,
     stats: Arc<ServerStats>,
 ) {
+    let max_batch = opts.max_batch.max(1);
+    let mut batch = Vec::with_capacity(max_batch);
     while !stop.load(Ordering::Relaxed) {
         let next = rt.block_on(async {
             tokio::time::timeout(Duration::from_millis(50), server.recv()).await
         });
-        let query = match next {
-            Ok(Some(q)) => q,
+        match next {
+            Ok(Some(q)) => batch.push(q),
             Ok(None) => break,
             Err(_) => continue,
-        };
-        answer(&rt, &mut pipeline, query, &stats);
+        }
+        // Whatever else is already waiting shares this run; nothing waits for more.
+        while batch.len() < max_batch {
+            match server.try_recv() {
+                Some(q) => batch.push(q),
+                None => break,
+            }
+        }
+        answer_batch(&rt, &mut pipeline, std::mem::take(&mut batch), &stats);
     }
     // The queryable is undeclared when `server` drops here.
 }
 
-fn answer(
+type Refusal = (ServeErrorKind, String);
+
+fn answer_batch(
     rt: &tokio::runtime::Handle,
     pipeline: &mut Pipeline,
+    queries: Vec<IncomingQuery<Observation, PolicyOutput>>,
+    stats: &ServerStats,
+) {
+    let started = Instant::now();
+    let queue_us: Vec<u32> = queries
+        .iter()
+        .map(|q| micros_since_ns(q.request.recv_ns))
+        .collect();
+    // Decode every observation's JPEGs; the ones that fail are answered alone.
+    let decoded: Vec<Result<Decoded, Refusal>> =
+        queries.iter().map(|q| decode(&q.request.msg)).collect();
+    let mut results: Vec<Option<Result<PolicyOutput, Refusal>>> =
+        decoded.iter().map(|_| None).collect();
+    let mut inputs = Vec::with_capacity(queries.len());
+    let mut which = Vec::with_capacity(queries.len());
+    for (k, d) in decoded.iter().enumerate() {
+        match d {
+            Ok(d) => match d.input(&queries[k].request.msg) {
+                Ok(input) => {
+                    inputs.push(input);
+                    which.push(k);
+                }
+                Err(e) => results[k] = Some(Err(e)),
+            },
+            Err(e) => results[k] = Some(Err(e.clone())),
+        }
+    }
+    let n = inputs.len();
+    if n > 0 {
+        match pipeline.infer_batch(&inputs) {
+            Ok(steps) => {
+                for (&k, step) in which.iter().zip(steps) {
+                    results[k] = Some(
+                        step.map(|s| s.to_output(queries[k].request.msg.step))
+                            .map_err(refusal),
+                    );
+                }
+            }
+            Err(e) => {
+                let r = refusal(e);
+                for &k in &which {
+                    results[k] = Some(Err(r.clone()));
+                }
+            }
+        }
+        stats.batches.fetch_add(1, Ordering::Relaxed);
+        stats.max_batch_seen.fetch_max(n as u64, Ordering::Relaxed);
+    }
+    drop(inputs);
+    for ((query, result), queue_us) in queries.into_iter().zip(results).zip(queue_us) {
+        let result = result.unwrap_or_else(|| {
+            Err((
+                ServeErrorKind::Model,
+                "no answer for this observation".into(),
+            ))
+        });
+        reply(rt, query, result, queue_us, n, stats);
+    }
+    tracing::trace!(
+        us = started.elapsed().as_micros() as u64,
+        batch = n,
+        "answered"
+    );
+}
+
+fn reply(
+    rt: &tokio::runtime::Handle,
     query: IncomingQuery<Observation, PolicyOutput>,
+    result: Result<PolicyOutput, Refusal>,
+    queue_us: u32,
+    batch: usize,
     stats: &ServerStats,
 ) {
     let recv_ns = query.request.recv_ns;
-    let queue_us = micros_since_ns(recv_ns);
-    let started = Instant::now();
-    let result = infer(pipeline, &query.request.msg);
     let sent = match result {
         Ok(mut out) => {
             out.timings.queue_us = queue_us;
-            out.timings.batch_size = 1;
+            out.timings.batch_size = u16::try_from(batch).unwrap_or(u16::MAX);
             out.timings.total_us = micros_since_ns(recv_ns);
             stats
                 .inference_us_total
@@ -250,29 +360,52 @@ fn answer(
     if sent.is_err() {
         stats.reply_failures.fetch_add(1, Ordering::Relaxed);
     }
-    tracing::trace!(us = started.elapsed().as_micros() as u64, "answered");
 }
 
-/// One observation through the pipeline (decode both eyes, state, infer).
-pub fn infer(
-    pipeline: &mut Pipeline,
-    obs: &Observation,
-) -> Result<PolicyOutput, (ServeErrorKind, String)> {
+fn refusal(e: ModelError) -> Refusal {
+    (ServeErrorKind::of(&e), e.to_string())
+}
+
+/// An observation's two decoded eye images.
+struct Decoded {
+    left: kubi_protocol::jpeg::RgbImage,
+    right: kubi_protocol::jpeg::RgbImage,
+}
+
+fn decode(obs: &Observation) -> Result<Decoded, Refusal> {
     let limits = DecodeLimits::default();
     let jpeg = |which: &str, data: &[u8]| {
         JpegCodec::decode_rgb(data, limits)
             .map_err(|e| (ServeErrorKind::Jpeg, format!("{which} eye: {e}")))
     };
-    let left = jpeg("left", &obs.frame.left_jpeg)?;
-    let right = jpeg("right", &obs.frame.right_jpeg)?;
-    let input = |e: ModelError| (ServeErrorKind::of(&e), e.to_string());
-    let l = RgbImage::new(left.width, left.height, &left.data).map_err(input)?;
-    let r = RgbImage::new(right.width, right.height, &right.data).map_err(input)?;
-    let state = PolicyState {
-        ee_pose: obs.state.ee_pose.map(|v| v as f32),
-        neck: Some([obs.frame.neck.yaw as f32, obs.frame.neck.pitch as f32]),
-    };
-    let step = pipeline.infer(&l, &r, &state).map_err(input)?;
+    Ok(Decoded {
+        left: jpeg("left", &obs.frame.left_jpeg)?,
+        right: jpeg("right", &obs.frame.right_jpeg)?,
+    })
+}
+
+impl Decoded {
+    fn input(&self, obs: &Observation) -> Result<PolicyInput<'_>, Refusal> {
+        let l = RgbImage::from_decoded(&self.left).map_err(refusal)?;
+        let r = RgbImage::from_decoded(&self.right).map_err(refusal)?;
+        Ok(PolicyInput {
+            left: l,
+            right: r,
+            state: PolicyState {
+                ee_pose: obs.state.ee_pose.map(|v| v as f32),
+                neck: Some([obs.frame.neck.yaw as f32, obs.frame.neck.pitch as f32]),
+            },
+        })
+    }
+}
+
+/// One observation through the pipeline (decode both eyes, state, infer).
+pub fn infer(pipeline: &mut Pipeline, obs: &Observation) -> Result<PolicyOutput, Refusal> {
+    let decoded = decode(obs)?;
+    let input = decoded.input(obs)?;
+    let step = pipeline
+        .infer(&input.left, &input.right, &input.state)
+        .map_err(refusal)?;
     Ok(step.to_output(obs.step))
 }
 

@@ -204,7 +204,7 @@ fn broken_model_folders_are_typed_errors() {
     let text = fs::read_to_string(&path).unwrap();
     fs::write(
         &path,
-        text.replace("\"contract_version\": 1", "\"contract_version\": 99"),
+        text.replace("\"contract_version\": 2", "\"contract_version\": 99"),
     )
     .unwrap();
     let e = Pipeline::load(dir.path()).unwrap_err();

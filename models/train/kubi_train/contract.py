@@ -4,7 +4,8 @@ Rust reads the same facts from ``manifest.json`` (``models/src/manifest.rs``); c
 together and bump ``CONTRACT_VERSION`` when a graph's inputs or outputs change meaning.
 """
 
-CONTRACT_VERSION = 1
+#: 2: every graph has a dynamic batch axis (``-1`` first in the manifest's shapes); 1 had batch 1.
+CONTRACT_VERSION = 2
 
 #: Side of the square the full image is resized to (inside the graphs) and of every crop.
 RESIZE = 224

@@ -1,7 +1,8 @@
 """Demonstration data for training: the ``Dataset`` protocol, training samples, a synthetic set.
 
-A recording reader (the MCAP reader, later) implements :class:`Dataset`: a list of episodes,
-each an :class:`Episode` of arrays indexed by *frame* ``t`` — one entry per stereo frame, so
+A recording reader (:class:`kubi_train.recording.RecordingDataset`) implements :class:`Dataset`:
+a list of episodes, each an :class:`Episode` of arrays indexed by *frame* ``t`` — one entry per
+stereo frame, so
 the time step is ``contract.DT_S`` (1/30 s). The reader resamples the 125 Hz robot state and
 the operator's gaze and commands to the frames' capture times. Fields and units:
 
@@ -74,7 +75,7 @@ class Episode:
 
 
 class Dataset(Protocol):
-    """What the trainer needs from a set of recordings (the MCAP reader implements this)."""
+    """What the trainer needs from a set of recordings (``recording.RecordingDataset`` implements it)."""
 
     #: (width, height) of every eye image in the set.
     image_size: tuple[int, int]

@@ -5,8 +5,10 @@
 onnxruntime (max abs diff printed and stored in the manifest's ``info``), and writes the
 manifest Rust reads (``models/src/manifest.rs``; described in ``docs/models.md``).
 
-All graphs have batch 1 and fixed shapes; images enter as ``[1, H, W, 3]`` uint8 RGB in raw
-units; resize and normalisation happen inside. The exporter is torch's default (``dynamo=True``,
+Every graph has a dynamic batch axis (the first; ``-1`` in the manifest's shapes, so the server
+can batch observations from several robots) and fixed other axes; images enter as
+``[B, H, W, 3]`` uint8 RGB in raw units; resize and normalisation happen inside. The check runs
+each graph at batch 1 and at batch 3. The exporter is torch's default (``dynamo=True``,
 needs onnxscript); when that is unavailable or fails, the legacy TorchScript exporter
 (``dynamo=False``) is used and the manifest says which.
 """
@@ -25,13 +27,19 @@ from . import contract
 from .nets import ActInference, Nets
 
 OPSET = 18
+#: The batch axis in the manifest's shapes: any size.
+BATCH = -1
+#: Batch sizes of the export's example inputs and of its check.
+EXPORT_BATCH = 2
+CHECK_BATCHES = (1, 3)
 
 
 def graph_specs(width: int, height: int, with_neck: bool) -> dict[str, dict]:
     """Input/output names, shapes and dtypes of each graph (the contract)."""
     s = contract.state_dim(with_neck)
-    full = [1, height, width, 3]
-    crop = [1, contract.CROP, contract.CROP, 3]
+    b = BATCH
+    full = [b, height, width, 3]
+    crop = [b, contract.CROP, contract.CROP, 3]
 
     def t(name, shape, dtype):
         return {"name": name, "shape": shape, "dtype": dtype}
@@ -40,36 +48,42 @@ def graph_specs(width: int, height: int, with_neck: bool) -> dict[str, dict]:
         "gaze_coarse": {
             "file": "gaze_coarse.onnx",
             "inputs": [t("image", full, "uint8")],
-            "outputs": [t("logits", [1, contract.GRID * contract.GRID], "float32")],
+            "outputs": [t("logits", [b, contract.GRID * contract.GRID], "float32")],
         },
         "gaze_fine": {
             "file": "gaze_fine.onnx",
             "inputs": [t("crop", crop, "uint8")],
-            "outputs": [t("xy", [1, 2], "float32")],
+            "outputs": [t("xy", [b, 2], "float32")],
         },
         "act": {
             "file": "act.onnx",
-            "inputs": [t("left", crop, "uint8"), t("right", crop, "uint8"), t("state", [1, s], "float32")],
-            "outputs": [t("arm_chunk", [1, contract.ARM_CHUNK, contract.ARM_DIM], "float32")],
+            "inputs": [t("left", crop, "uint8"), t("right", crop, "uint8"), t("state", [b, s], "float32")],
+            "outputs": [t("arm_chunk", [b, contract.ARM_CHUNK, contract.ARM_DIM], "float32")],
         },
     }
     if with_neck:
         specs["neck"] = {
             "file": "neck.onnx",
             "inputs": [t("left", full, "uint8"), t("right", full, "uint8")],
-            "outputs": [t("neck_chunk", [1, contract.NECK_CHUNK, contract.NECK_DIM], "float32")],
+            "outputs": [t("neck_chunk", [b, contract.NECK_CHUNK, contract.NECK_DIM], "float32")],
         }
     return specs
 
 
-def example_inputs(spec: dict, seed: int) -> list[np.ndarray]:
+def concrete(shape: list[int], batch: int) -> list[int]:
+    """A spec shape with the batch axis set."""
+    return [batch if d == BATCH else d for d in shape]
+
+
+def example_inputs(spec: dict, seed: int, batch: int = 1) -> list[np.ndarray]:
     rng = np.random.default_rng(seed)
     out = []
     for inp in spec["inputs"]:
+        shape = concrete(inp["shape"], batch)
         if inp["dtype"] == "uint8":
-            out.append(rng.integers(0, 256, inp["shape"], dtype=np.uint8))
+            out.append(rng.integers(0, 256, shape, dtype=np.uint8))
         else:
-            out.append(rng.normal(0, 1, inp["shape"]).astype(np.float32))
+            out.append(rng.normal(0, 1, shape).astype(np.float32))
     return out
 
 
@@ -85,7 +99,11 @@ def _export_one(module: torch.nn.Module, args: tuple, path: Path, spec: dict) ->
                     input_names=names_in, output_names=names_out, opset_version=OPSET, dynamo=dynamo
                 )
                 if dynamo:
-                    kwargs.update(external_data=False, optimize=True, verbose=False)
+                    batch = torch.export.Dim("batch", min=1, max=1024)
+                    kwargs.update(external_data=False, optimize=True, verbose=False,
+                                  dynamic_shapes=tuple({0: batch} for _ in args))
+                else:
+                    kwargs.update(dynamic_axes={n: {0: "batch"} for n in names_in + names_out})
                 torch.onnx.export(module, args, str(path), **kwargs)
             return "dynamo" if dynamo else "torchscript"
         except Exception as e:  # noqa: BLE001 - report both exporters' errors
@@ -108,8 +126,9 @@ def verify(path: Path, module: torch.nn.Module, inputs: list[np.ndarray], spec: 
         ref = module(*[torch.from_numpy(x) for x in inputs])
     ref = ref if isinstance(ref, (tuple, list)) else (ref,)
     diff = 0.0
+    batch = inputs[0].shape[0]
     for a, b, o in zip(ort_out, ref, spec["outputs"]):
-        if list(a.shape) != o["shape"]:
+        if list(a.shape) != concrete(o["shape"], batch):
             raise RuntimeError(f"{path.name}: output {o['name']} has shape {a.shape}, expected {o['shape']}")
         diff = max(diff, float(np.max(np.abs(a - b.numpy()))))
     return diff
@@ -151,11 +170,11 @@ def export_all(nets: Nets, out_dir: str | os.PathLike, width: int, height: int,
     for k, (name, module) in enumerate(modules.items()):
         module.eval()
         spec = specs[name]
-        inputs = example_inputs(spec, seed + k)
+        inputs = example_inputs(spec, seed + k, EXPORT_BATCH)
         args = tuple(torch.from_numpy(x) for x in inputs)
         path = out / spec["file"]
         exporter = _export_one(module, args, path, spec)
-        diff = verify(path, module, example_inputs(spec, seed + 100 + k), spec)
+        diff = max(verify(path, module, example_inputs(spec, seed + 100 + k, b), spec) for b in CHECK_BATCHES)
         size = path.stat().st_size
         report[name] = {"exporter": exporter, "max_abs_diff_vs_torch": diff, "bytes": size}
         if not quiet:

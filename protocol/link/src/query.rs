@@ -128,6 +128,11 @@ impl<Req: Message, Rep: Message> QueryServer<Req, Rep> {
         self.rx.recv_async().await.ok()
     }
 
+    /// The oldest queued query, if one is waiting (never waits).
+    pub fn try_recv(&self) -> Option<IncomingQuery<Req, Rep>> {
+        self.rx.try_recv().ok()
+    }
+
     /// Everything queued now (for batching), oldest first.
     pub fn drain(&self) -> Vec<IncomingQuery<Req, Rep>> {
         self.rx.drain().collect()
