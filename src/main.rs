@@ -32,7 +32,7 @@ Built so far:
   record        MCAP recording (Foxglove schemas), replay, episode control, dataset info/repair
                 (`kubi record|replay|episode|dataset`)
   policy        inference server batching several robots (`kubi serve`), the sim robot under a
-                policy (`kubi run --sim`)
+                policy (`kubi run --sim`), its success rate over the grid (`kubi eval --sim`)
   models        PyTorch nets + ONNX export in models/train; training from MCAP recordings
                 (`python -m kubi_train.train --data DIR`); scripted demonstrations on the sim
                 robot (`kubi collect`); Rust ort pipeline
@@ -533,6 +533,10 @@ struct OperatorArgs {
     /// Stop after this many seconds (default: until the window closes).
     #[arg(long)]
     duration: Option<f64>,
+    /// Record episodes into this folder from this process (as `kubi record` would): the
+    /// window's keys E (start), S (success), F (failure) start and end them.
+    #[arg(long, value_name = "DIR")]
+    record: Option<std::path::PathBuf>,
 }
 
 fn leader_from_args(a: &OperatorArgs) -> Result<Box<dyn kubi_operator::leader::LeaderArm + Send>> {
@@ -602,6 +606,24 @@ async fn operator(a: OperatorArgs) -> Result<()> {
         a.robot,
         link.locators().await
     );
+    // The recorder shares the operator's session: it receives the robot's streams and this
+    // session's own commands, gaze and head poses, and follows the window's episode keys.
+    let recorder = match &a.record {
+        Some(dir) => {
+            let r = kubi_operator::record::Recorder::start(
+                &link,
+                kubi_operator::record::RecorderConfig::new(&a.robot, dir),
+            )
+            .await
+            .context("starting the recorder")?;
+            println!(
+                "recording into {}: E starts an episode, S / F end it as success / failure",
+                dir.display()
+            );
+            Some(r)
+        }
+        None => None,
+    };
     #[cfg(feature = "window")]
     {
         use kubi_operator::app::{AppConfig, OperatorApp, Sources};
@@ -648,10 +670,28 @@ async fn operator(a: OperatorArgs) -> Result<()> {
             r.camera_to_photon_ms.1,
             r.commands
         );
+        if let Some(recorder) = recorder {
+            let report = tokio::task::block_in_place(|| recorder.finish())
+                .context("closing the recorder")?;
+            for e in &report.episodes {
+                println!(
+                    "recorded {} ({}, {} messages)",
+                    e.path.display(),
+                    e.outcome.name(),
+                    e.total_messages()
+                );
+            }
+            if report.total_dropped() > 0 {
+                eprintln!(
+                    "warning: the recorder dropped {} messages",
+                    report.total_dropped()
+                );
+            }
+        }
     }
     #[cfg(not(feature = "window"))]
     {
-        drop(leader);
+        drop((leader, recorder));
         bail!("this build has no window support (build with the `window` feature)");
     }
     link.close().await?;

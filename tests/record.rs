@@ -593,3 +593,65 @@ async fn a_recorder_killed_mid_episode_leaves_a_file_that_repair_salvages() {
     let total: u64 = repaired.channels.iter().map(|c| c.messages).sum();
     assert_eq!(r.total_messages(), total);
 }
+
+/// `kubi operator --record`: the recorder shares the operator's own session, so it must get
+/// what that session publishes (commands, gaze) and follow episode control published there.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recorder_in_the_operators_session_records_that_sessions_messages() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = "rec-local";
+    let keys = RobotKeys::new(robot).unwrap();
+    let link = Link::loopback().await.unwrap();
+    let recorder = Recorder::start(&link, RecorderConfig::new(robot, dir.path()))
+        .await
+        .unwrap();
+    let control = link
+        .publisher::<RecordControl>(&keys.record_control())
+        .await
+        .unwrap();
+    let cmd = link
+        .publisher::<TeleopCommand>(&keys.command())
+        .await
+        .unwrap();
+    control
+        .put(&RecordControl::Start(EpisodeInfo {
+            task: "local".into(),
+            apple_position: None,
+            operator_mode: OperatorMode::Neck,
+            notes: String::new(),
+        }))
+        .await
+        .unwrap();
+    until("the episode to start", || {
+        recorder.report().recording.is_some()
+    })
+    .await;
+    for k in 0..20 {
+        cmd.put(&TeleopCommand {
+            arm_joints: Some(scene::HOME_Q),
+            gripper: Some(k as f64 / 20.0),
+            neck: None,
+        })
+        .await
+        .unwrap();
+    }
+    until("the commands", || {
+        settled(&recorder.report(), Topic::Command, 20)
+    })
+    .await;
+    control
+        .put(&RecordControl::Stop {
+            outcome: Outcome::Success,
+        })
+        .await
+        .unwrap();
+    until("the episode to end", || {
+        !recorder.report().episodes.is_empty()
+    })
+    .await;
+    let report = recorder.finish().unwrap();
+    let ep = &report.episodes[0];
+    assert_eq!(ep.outcome, Outcome::Success);
+    let (msgs, _) = all_messages(&ep.path);
+    assert_eq!(count(&msgs, Topic::Command), 20);
+}

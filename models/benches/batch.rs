@@ -13,6 +13,8 @@
 //! (e.g. the full-size ones `--bench pipeline` writes to `target/kubi-bench-models/neck`).
 //! Must not: touch any network but loopback.
 
+mod common;
+
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -25,17 +27,10 @@ use kubi_models::{Pipeline, PipelineOptions, PolicyState, RgbImage};
 use kubi_protocol::keys::PolicyKeys;
 use kubi_protocol::messages::{Observation, PolicyOutput};
 
+use common::pct;
+
 fn median(xs: &mut [f64]) -> f64 {
     pct(xs, 0.5)
-}
-
-fn pct(xs: &mut [f64], p: f64) -> f64 {
-    xs.sort_by(f64::total_cmp);
-    if xs.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((xs.len() - 1) as f64 * p).round() as usize;
-    xs[i.min(xs.len() - 1)]
 }
 
 struct Run {

@@ -7,6 +7,8 @@
 //! `round trip − inference` and `round trip − server total` (transport + codec). Must not:
 //! touch any network but loopback.
 
+mod common;
+
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -16,14 +18,7 @@ use kubi_models::{Pipeline, PipelineOptions};
 use kubi_protocol::keys::PolicyKeys;
 use kubi_protocol::messages::{Observation, PolicyOutput};
 
-fn pct(xs: &mut [f64], p: f64) -> f64 {
-    xs.sort_by(f64::total_cmp);
-    if xs.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((xs.len() - 1) as f64 * p).round() as usize;
-    xs[i.min(xs.len() - 1)]
-}
+use common::pct;
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() -> Result<()> {

@@ -485,7 +485,17 @@ impl Pipeline {
                 results[*k] = Some(step);
             }
         }
-        Ok(results.into_iter().flatten().collect())
+        Ok(results
+            .into_iter()
+            .map(|r| {
+                r.unwrap_or_else(|| {
+                    Err(ModelError::Graph {
+                        graph: "pipeline",
+                        reason: "no answer for this observation".into(),
+                    })
+                })
+            })
+            .collect())
     }
 
     fn run_batch(

@@ -267,9 +267,18 @@ fn answer_batch(
         .iter()
         .map(|q| micros_since_ns(q.request.recv_ns))
         .collect();
-    // Decode every observation's JPEGs; the ones that fail are answered alone.
-    let decoded: Vec<Result<Decoded, Refusal>> =
-        queries.iter().map(|q| decode(&q.request.msg)).collect();
+    // Decode every observation's JPEGs (timed: part of each one's preprocessing); the ones
+    // that fail are answered alone.
+    let mut decode_us = Vec::with_capacity(queries.len());
+    let decoded: Vec<Result<Decoded, Refusal>> = queries
+        .iter()
+        .map(|q| {
+            let t = Instant::now();
+            let d = decode(&q.request.msg);
+            decode_us.push(u32::try_from(t.elapsed().as_micros()).unwrap_or(u32::MAX));
+            d
+        })
+        .collect();
     let mut results: Vec<Option<Result<PolicyOutput, Refusal>>> =
         decoded.iter().map(|_| None).collect();
     let mut inputs = Vec::with_capacity(queries.len());
@@ -308,13 +317,23 @@ fn answer_batch(
         stats.max_batch_seen.fetch_max(n as u64, Ordering::Relaxed);
     }
     drop(inputs);
-    for ((query, result), queue_us) in queries.into_iter().zip(results).zip(queue_us) {
-        let result = result.unwrap_or_else(|| {
-            Err((
-                ServeErrorKind::Model,
-                "no answer for this observation".into(),
-            ))
-        });
+    for (((query, result), queue_us), decode_us) in queries
+        .into_iter()
+        .zip(results)
+        .zip(queue_us)
+        .zip(decode_us)
+    {
+        let result = result
+            .unwrap_or_else(|| {
+                Err((
+                    ServeErrorKind::Model,
+                    "no answer for this observation".into(),
+                ))
+            })
+            .map(|mut out| {
+                out.timings.preprocess_us = out.timings.preprocess_us.saturating_add(decode_us);
+                out
+            });
         reply(rt, query, result, queue_us, n, stats);
     }
     tracing::trace!(
@@ -375,7 +394,9 @@ struct Decoded {
 fn decode(obs: &Observation) -> Result<Decoded, Refusal> {
     let limits = DecodeLimits::default();
     let jpeg = |which: &str, data: &[u8]| {
-        JpegCodec::decode_rgb(data, limits)
+        // libjpeg-turbo, as Pillow decodes the training data: identical pixels
+        // (tests/decode_parity.rs).
+        JpegCodec::decode_rgb_libjpeg(data, limits)
             .map_err(|e| (ServeErrorKind::Jpeg, format!("{which} eye: {e}")))
     };
     Ok(Decoded {

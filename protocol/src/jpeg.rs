@@ -313,6 +313,48 @@ impl JpegCodec {
             data,
         })
     }
+
+    /// Decodes a JPEG into RGB8 with libjpeg-turbo (ISLOW IDCT, fancy upsampling: the
+    /// library's defaults, and what Pillow — so `kubi_train`'s training data — decodes with),
+    /// after the same header, size-limit and EOI checks as [`JpegCodec::decode_rgb`].
+    ///
+    /// For the inference server, whose pixels must be the ones the models were trained on:
+    /// zune-jpeg ([`JpegCodec::decode_rgb`]) differs from libjpeg-turbo by up to a few levels
+    /// (`models/tests/decode_parity.rs`). Everything else (the operator's view) decodes with
+    /// zune-jpeg, keeping the parsing of network bytes in memory-safe code; here libjpeg-turbo
+    /// parses them, behind the Rust header checks.
+    pub fn decode_rgb_libjpeg(jpeg: &[u8], limits: DecodeLimits) -> Result<RgbImage, JpegError> {
+        let (width, height) = peek_dimensions(jpeg)?;
+        limits.check(width, height)?;
+        if !jpeg.ends_with(&[0xFF, 0xD9]) {
+            return Err(JpegError::Truncated("stream does not end with EOI"));
+        }
+        let len = rgb_len(width, height)?;
+        let err = |e: turbojpeg::Error| JpegError::Decode(e.to_string());
+        let mut d = turbojpeg::Decompressor::new().map_err(err)?;
+        let header = d.read_header(jpeg).map_err(err)?;
+        let (w, h) = (width as usize, height as usize);
+        if (header.width, header.height) != (w, h) {
+            return Err(JpegError::Decode(format!(
+                "frame header mismatch: {width}x{height} at the first SOF, libjpeg-turbo read {}x{}",
+                header.width, header.height
+            )));
+        }
+        let mut data = vec![0u8; len];
+        let image = Image {
+            pixels: data.as_mut_slice(),
+            width: w,
+            pitch: w * 3,
+            height: h,
+            format: PixelFormat::RGB,
+        };
+        d.decompress(jpeg, image).map_err(err)?;
+        Ok(RgbImage {
+            width,
+            height,
+            data,
+        })
+    }
 }
 
 fn decode_error(e: zune_jpeg::errors::DecodeErrors) -> JpegError {
@@ -864,6 +906,34 @@ mod tests {
     }
 
     #[test]
+    fn libjpeg_decode_round_trips_and_refuses_what_decode_rgb_refuses() {
+        let lim = DecodeLimits::default();
+        let (w, h) = (64, 48);
+        let rgb = testimage::desk_scene(w, h);
+        let jpeg = JpegCodec::new(90).unwrap().encode_rgb(&rgb, w, h).unwrap();
+        let a = JpegCodec::decode_rgb_libjpeg(&jpeg, lim).unwrap();
+        assert_eq!((a.width, a.height), (w, h));
+        assert!(testimage::psnr(&rgb, &a.data) > 30.0);
+        for bad in [&[][..], b"GIF89a", &[0xFF, 0xD8], &[0xFF, 0xD8, 0xFF, 0xD9]] {
+            assert!(JpegCodec::decode_rgb_libjpeg(bad, lim).is_err(), "{bad:?}");
+        }
+        for n in 0..jpeg.len() {
+            assert!(
+                JpegCodec::decode_rgb_libjpeg(&jpeg[..n], lim).is_err(),
+                "prefix {n}"
+            );
+        }
+        let tight = DecodeLimits {
+            max_width: 32,
+            ..lim
+        };
+        assert!(matches!(
+            JpegCodec::decode_rgb_libjpeg(&jpeg, tight),
+            Err(JpegError::TooLarge { .. })
+        ));
+    }
+
+    #[test]
     fn every_truncation_is_an_error() {
         let jpeg = small_jpeg();
         let sof_end = sof0_offset(&jpeg) + 7;
@@ -993,6 +1063,11 @@ mod tests {
 
     fn check_consistent(bytes: &[u8]) {
         if let Ok(img) = JpegCodec::decode_rgb(bytes, FUZZ_LIMITS) {
+            assert_eq!(img.data.len(), img.width as usize * img.height as usize * 3);
+            assert_eq!(peek_dimensions(bytes), Ok((img.width, img.height)));
+        }
+        // The server's libjpeg-turbo path on the same bytes: an error or a consistent image.
+        if let Ok(img) = JpegCodec::decode_rgb_libjpeg(bytes, FUZZ_LIMITS) {
             assert_eq!(img.data.len(), img.width as usize * img.height as usize * 3);
             assert_eq!(peek_dimensions(bytes), Ok((img.width, img.height)));
         }

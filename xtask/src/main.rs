@@ -267,20 +267,21 @@ fn test(layout: &Layout, no_lint: bool, train: bool, extra: &[String]) -> Result
                 run::status(&mut cmd)
             });
             step("e2e training loop", &mut || {
+                // `--workspace` keeps the dependencies' features as `cargo test` unified them
+                // (with `-p kubi` half the workspace would be rebuilt with other features).
                 let mut cmd = cargo(
                     layout,
                     &[
                         "test",
-                        "-p",
-                        "kubi",
+                        "--workspace",
                         "--features",
-                        "train-e2e",
+                        "kubi/train-e2e",
                         "--test",
                         "e2e_loop",
-                        "--",
-                        "--nocapture",
                     ],
                 );
+                cmd.args(["--", "--nocapture"]);
+                cmd.env("RUST_TEST_THREADS", TEST_THREADS);
                 run::status(&mut cmd)
             });
         }

@@ -32,6 +32,9 @@ BATCH = -1
 #: Batch sizes of the export's example inputs and of its check.
 EXPORT_BATCH = 2
 CHECK_BATCHES = (1, 3)
+#: Largest max |ORT − torch| an export may show on the check (float32 graphs differ by ~1e-4 at
+#: worst here: the full-size coarse gaze, 9.8e-5); more means a broken graph.
+MAX_EXPORT_DIFF = 1e-3
 
 
 def graph_specs(width: int, height: int, with_neck: bool) -> dict[str, dict]:
@@ -175,6 +178,11 @@ def export_all(nets: Nets, out_dir: str | os.PathLike, width: int, height: int,
         path = out / spec["file"]
         exporter = _export_one(module, args, path, spec)
         diff = max(verify(path, module, example_inputs(spec, seed + 100 + k, b), spec) for b in CHECK_BATCHES)
+        if not diff <= MAX_EXPORT_DIFF:
+            raise RuntimeError(
+                f"{spec['file']}: onnxruntime and PyTorch disagree by {diff:.3g} (> {MAX_EXPORT_DIFF}) "
+                f"on random inputs: the export ({exporter}) is wrong"
+            )
         size = path.stat().st_size
         report[name] = {"exporter": exporter, "max_abs_diff_vs_torch": diff, "bytes": size}
         if not quiet:

@@ -140,7 +140,8 @@ class EpisodeSummary:
     gaze_valid: float
     #: Median time from a frame's capture to the operator's last gaze sample on it (ms).
     gaze_frame_age_ms: float
-    #: Worst |FK(state joints) - state ee_pose| position error (m): the kinematics check.
+    #: Worst |FK(state joints) - state ee_pose| position error (m) over every state: the
+    #: kinematics check (rotations are checked too).
     fk_check_m: float
     dropped_before_first_command: int
 
@@ -249,13 +250,16 @@ def read_episode(path: str | Path, min_frames: int = 2) -> tuple[data_mod.Episod
     st_q = np.array([s[2] for s in states], dtype=np.float64)
     base_inv = np.linalg.inv(arm_base)
     tool = np.linalg.inv(ur5_forward(st_q[0])) @ base_inv @ pose10_matrix(st_pose[0])
-    worst = 0.0
-    for q, p in zip(st_q[:: max(1, len(st_q) // 50)], st_pose[:: max(1, len(st_q) // 50)]):
-        worst = max(worst, float(np.abs((arm_base @ ur5_forward(q) @ tool)[:3, 3] - p[:3]).max()))
-    if worst > 1e-4:
+    worst, worst_rot = 0.0, 0.0
+    for q, p in zip(st_q, st_pose):
+        m = arm_base @ ur5_forward(q) @ tool
+        worst = max(worst, float(np.abs(m[:3, 3] - p[:3]).max()))
+        worst_rot = max(worst_rot, float(np.abs(m[:3, :2].T.reshape(-1) - p[3:9]).max()))
+    if worst > 1e-4 or worst_rot > 1e-4:
         raise RecordingError(
             f"{path}: the UR5 kinematics with the recorded mount do not reproduce the recorded "
-            f"end-effector poses (worst {worst:.2e} m): not a UR5 or a different tool offset"
+            f"end-effector poses (worst {worst:.2e} m, rotation {worst_rot:.2e}): not a UR5 or a "
+            f"different tool offset"
         )
     si = np.clip(np.searchsorted(st_t, stamps, side="right") - 1, 0, len(states) - 1)
     ee_pose = st_pose[si].astype(np.float32)
@@ -263,13 +267,15 @@ def read_episode(path: str | Path, min_frames: int = 2) -> tuple[data_mod.Episod
     # Commands: the target held at each next frame's capture.
     cmd_t = np.array([c[0] for c in commands], dtype=np.int64)
     arm_target, grip, neck_target = None, float(st_pose[si[0], 9]), None
-    held_arm, held_neck = [], []
+    held_arm, held_neck, held_grip = [], [], []
+    grip_cmd = None
     for c in commands:
         obj = c[1]
         if obj.get("arm_joints") is not None:
             arm_target = arm_base @ ur5_forward(obj["arm_joints"]) @ tool
         if obj.get("gripper") is not None:
-            grip = float(obj["gripper"])
+            grip = grip_cmd = float(obj["gripper"])
+        held_grip.append(grip_cmd)
         if obj.get("neck") is not None:
             neck_target = (obj["neck"]["yaw"], obj["neck"]["pitch"])
         held_arm.append(None if arm_target is None else matrix_pose10(arm_target, grip))
@@ -283,7 +289,13 @@ def read_episode(path: str | Path, min_frames: int = 2) -> tuple[data_mod.Episod
         if t == n - 1:
             ci = len(commands) - 1
         a = held_arm[ci] if ci >= 0 else None
-        arm_action[t] = ee_pose[nxt] if a is None else a
+        if a is None:
+            # No arm target yet: the arm stays where it is; a gripper command still counts.
+            arm_action[t] = ee_pose[nxt]
+            if ci >= 0 and held_grip[ci] is not None:
+                arm_action[t, 9] = held_grip[ci]
+        else:
+            arm_action[t] = a
         nk = held_neck[ci] if ci >= 0 else None
         neck_action[t] = neck[nxt] if nk is None else nk
 
@@ -306,8 +318,10 @@ def read_episode(path: str | Path, min_frames: int = 2) -> tuple[data_mod.Episod
             gaze_valid[t] = True
             ages.append((hit[0] - stamps[t]) / 1e6)
         elif len(vt):
-            j = int(np.clip(np.searchsorted(vt, stamps[t]), 0, len(vt) - 1))
-            gaze[t] = valid_g[j]
+            # The valid sample nearest in time, either side.
+            j = int(np.searchsorted(vt, stamps[t]))
+            candidates = [i for i in (j - 1, j) if 0 <= i < len(vt)]
+            gaze[t] = valid_g[min(candidates, key=lambda i: abs(int(vt[i]) - int(stamps[t])))]
         else:
             gaze[t] = [w / 2, h / 2, w / 2, h / 2]
 

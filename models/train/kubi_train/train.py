@@ -35,33 +35,40 @@ from .contract import CROP
 from .export import export_all
 
 
-def _t(x: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(x))
+def _t(x: np.ndarray, device: torch.device) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(x)).to(device, non_blocking=True)
 
 
-def losses(n: nets_mod.Nets, b: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-    """Each network's loss on one batch (a dict from ``Samples.batch``)."""
+def to_device(b: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: _t(v, device) for k, v in b.items()}
+
+
+def losses(n: nets_mod.Nets, b: dict[str, np.ndarray], device: torch.device = torch.device("cpu")) -> dict[str, torch.Tensor]:
+    """Each network's loss on one batch (a dict from ``Samples.batch``), computed on ``device``
+    (where the networks are)."""
+    bt = to_device(b, device)
     out: dict[str, torch.Tensor] = {}
-    valid = _t(b["gaze_valid"]).repeat(2)
-    full = torch.cat([_t(b["left"]), _t(b["right"])])
-    patch = torch.cat([_t(b["patch"][:, 0]), _t(b["patch"][:, 1])])
+    valid = bt["gaze_valid"].repeat(2)
+    full = torch.cat([bt["left"], bt["right"]])
+    patch = torch.cat([bt["patch"][:, 0], bt["patch"][:, 1]])
     ce = F.cross_entropy(n.coarse(full), patch, reduction="none")
     out["coarse"] = (ce * valid).sum() / valid.sum().clamp_min(1)
-    crops = torch.cat([_t(b["fine_left"]), _t(b["fine_right"])])
-    xy = torch.cat([_t(b["fine_xy"][:, 0]), _t(b["fine_xy"][:, 1])])
+    crops = torch.cat([bt["fine_left"], bt["fine_right"]])
+    xy = torch.cat([bt["fine_xy"][:, 0], bt["fine_xy"][:, 1]])
     l1 = (n.fine(crops) - xy).abs().mean(dim=1) / CROP
     out["fine"] = (l1 * valid).sum() / valid.sum().clamp_min(1)
-    out["act"], _ = n.act.loss(_t(b["fov_left"]), _t(b["fov_right"]), _t(b["state"]), _t(b["arm"]), _t(b["arm_pad"]))
+    out["act"], _ = n.act.loss(bt["fov_left"], bt["fov_right"], bt["state"], bt["arm"], bt["arm_pad"])
     if n.neck is not None:
-        pred = n.neck.forward_normalised(_t(b["left"]), _t(b["right"]))
-        target = n.neck.out.norm(_t(b["neck"]))
-        m = (~_t(b["neck_pad"])).unsqueeze(-1).float()
+        pred = n.neck.forward_normalised(bt["left"], bt["right"])
+        target = n.neck.out.norm(bt["neck"])
+        m = (~bt["neck_pad"]).unsqueeze(-1).float()
         out["neck"] = ((pred - target).abs() * m).sum() / (m.sum() * 2).clamp_min(1)
     return out
 
 
 @torch.no_grad()
-def evaluate(n: nets_mod.Nets, samples: data_mod.Samples, batch: int) -> dict[str, float]:
+def evaluate(n: nets_mod.Nets, samples: data_mod.Samples, batch: int,
+             device: torch.device = torch.device("cpu")) -> dict[str, float]:
     """Test-split metrics: patch accuracy, gaze error (px, Eq. 1–2 on the predicted patch is not
     used here: fine error at the labelled patch), and the losses."""
     for m in n.modules().values():
@@ -71,13 +78,14 @@ def evaluate(n: nets_mod.Nets, samples: data_mod.Samples, batch: int) -> dict[st
     for start in range(0, len(samples), batch):
         ns = list(range(start, min(start + batch, len(samples))))
         b = samples.batch(ns)
-        for k, v in losses(n, b).items():
+        bt = to_device(b, device)
+        for k, v in losses(n, b, device).items():
             sums[f"{k}_loss"] = sums.get(f"{k}_loss", 0.0) + float(v) * len(ns)
-        full = torch.cat([_t(b["left"]), _t(b["right"])])
-        patch = torch.cat([_t(b["patch"][:, 0]), _t(b["patch"][:, 1])])
+        full = torch.cat([bt["left"], bt["right"]])
+        patch = torch.cat([bt["patch"][:, 0], bt["patch"][:, 1]])
         acc = (n.coarse(full).argmax(dim=1) == patch).float().mean()
-        crops = torch.cat([_t(b["fine_left"]), _t(b["fine_right"])])
-        xy = torch.cat([_t(b["fine_xy"][:, 0]), _t(b["fine_xy"][:, 1])])
+        crops = torch.cat([bt["fine_left"], bt["fine_right"]])
+        xy = torch.cat([bt["fine_xy"][:, 0], bt["fine_xy"][:, 1]])
         err = (n.fine(crops) - xy).norm(dim=1).mean()
         sums["patch_accuracy"] = sums.get("patch_accuracy", 0.0) + float(acc) * len(ns)
         sums["fine_error_px"] = sums.get("fine_error_px", 0.0) + float(err) * len(ns)
@@ -85,6 +93,18 @@ def evaluate(n: nets_mod.Nets, samples: data_mod.Samples, batch: int) -> dict[st
     for m in n.modules().values():
         m.train()
     return {k: v / max(count, 1) for k, v in sums.items()}
+
+
+def pick_device(name: str) -> torch.device:
+    """``auto``: the first CUDA GPU when PyTorch sees one, else the CPU."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(name)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise SystemExit(f"train: --device {name}: PyTorch sees no CUDA GPU")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise SystemExit(f"train: --device {name}: PyTorch sees {torch.cuda.device_count()} GPU(s)")
+    return dev
 
 
 def make_dataset(args) -> data_mod.Dataset:
@@ -115,12 +135,15 @@ def train(args) -> dict:
     train_eps, test_eps = data_mod.split_episodes(len(ds), 0.1, args.seed)
     train_s = data_mod.Samples(ds, with_neck, train_eps)
     test_s = data_mod.Samples(ds, with_neck, test_eps) if test_eps else None
+    device = pick_device(args.device)
     n = nets_mod.build(cfg, args.resnet_weights, args.vit_weights)
     stats = train_s.statistics(seed=args.seed)
     n.act.state_std.set(*stats["state"])
     n.act.action_std.set(*stats["arm"])
     if n.neck is not None:
         n.neck.out.set(*stats["neck"])
+    for m in n.modules().values():
+        m.to(device)
     opts = {k: torch.optim.AdamW(m.parameters(), lr=args.lr, weight_decay=1e-4) for k, m in
             {"coarse": n.coarse, "fine": n.fine, "act": n.act, "neck": n.neck}.items() if m is not None}
     for m in n.modules().values():
@@ -129,10 +152,10 @@ def train(args) -> dict:
     log: list[dict] = []
     t0 = time.perf_counter()
     print(f"train: {len(train_s)} frames from {len(train_eps)} episodes (test: {len(test_eps)}), "
-          f"size={args.size}, variant={'neck' if with_neck else 'no_neck'}, steps={args.steps}")
+          f"size={args.size}, variant={'neck' if with_neck else 'no_neck'}, steps={args.steps}, device={device}")
     for step in range(1, args.steps + 1):
         b = train_s.batch(rng.integers(0, len(train_s), args.batch).tolist())
-        ls = losses(n, b)
+        ls = losses(n, b, device)
         for k, opt in opts.items():
             opt.zero_grad(set_to_none=True)
         sum(ls.values()).backward()
@@ -144,13 +167,17 @@ def train(args) -> dict:
             log.append(row)
             print("train: " + "  ".join(f"{k}={v}" for k, v in row.items()), flush=True)
     train_s_time = time.perf_counter() - t0
-    test_metrics = evaluate(n, test_s, args.batch) if test_s else {}
+    test_metrics = evaluate(n, test_s, args.batch, device) if test_s else {}
     print(f"train: test {json.dumps(test_metrics)}")
+    # Checkpoint and export from the CPU (the exported graphs must not depend on the device).
+    for m in n.modules().values():
+        m.to("cpu")
     torch.save({"config": cfg.to_dict(), "state_dicts": {k: m.state_dict() for k, m in n.modules().items()},
                 "statistics": {k: [v[0].tolist(), v[1].tolist()] for k, v in stats.items()}},
                out / "checkpoint.pt")
     metrics = {
         "args": vars(args),
+        "device": str(device),
         "nets": cfg.to_dict(),
         "train_frames": len(train_s),
         "train_episodes": train_eps,
@@ -186,6 +213,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    ap.add_argument("--device", default="auto",
+                    help="where to train: auto (a CUDA GPU if PyTorch sees one, else the CPU), cpu, cuda, cuda:N")
     ap.add_argument("--log-every", type=int, default=10)
     ap.add_argument("--resnet-weights", default=None, help="torchvision ResNet18 state dict (.pth)")
     ap.add_argument("--vit-weights", default=None, help="DINOv2 ViT-S/14 state dict (.pth)")

@@ -74,13 +74,14 @@ class TrainSmoke(unittest.TestCase):
         with tempfile.TemporaryDirectory() as out:
             args = train.parser().parse_args(
                 ["--out", out, "--steps", "2", "--batch", "2", "--episodes", "2", "--length", "8",
-                 "--log-every", "1", "--threads", "2"])
+                 "--log-every", "1", "--threads", "2", "--device", "cpu"])
             m = train.train(args)
             self.assertEqual(len(m["log"]), 2)
             for name, r in m["export"].items():
                 self.assertLess(r["max_abs_diff_vs_torch"], 1e-3, name)
             metrics = json.loads(open(f"{out}/metrics.json").read())
             self.assertIn("test", metrics)
+            self.assertEqual(metrics["device"], "cpu")
             p = pipeline.OrtPipeline(f"{out}/onnx")
             left, right = pipeline.test_image(320, 240, 0), pipeline.test_image(320, 240, 1)
             r = p.infer(left, right, np.zeros(10, np.float32), np.zeros(2, np.float32))
@@ -88,8 +89,16 @@ class TrainSmoke(unittest.TestCase):
             self.assertEqual(r["neck_chunk"].shape, (10, 2))
 
 
-if __name__ == "__main__":
-    unittest.main()
+class Devices(unittest.TestCase):
+    def test_auto_picks_what_torch_sees_and_a_missing_gpu_is_an_error(self):
+        import torch
+
+        want = "cuda" if torch.cuda.is_available() else "cpu"
+        self.assertEqual(train.pick_device("auto").type, want)
+        self.assertEqual(train.pick_device("cpu").type, "cpu")
+        if not torch.cuda.is_available():
+            with self.assertRaises(SystemExit):
+                train.pick_device("cuda")
 
 
 class RecordingMath(unittest.TestCase):
@@ -131,3 +140,7 @@ class RecordingMath(unittest.TestCase):
                 recording.RecordingDataset([d], outcomes=("bogus",))
             with self.assertRaises(recording.RecordingError):
                 recording.RecordingDataset([f"{d}/missing"])
+
+
+if __name__ == "__main__":
+    unittest.main()
