@@ -217,6 +217,9 @@ async fn serve(a: ServeArgs) -> Result<()> {
 
 /// Where the robot runs and which policy it asks (shared by `run` and `eval`).
 struct Bench {
+    /// Set once Ctrl-C is pressed (one listener for the whole command, so a press between
+    /// runs is not lost).
+    interrupted: std::sync::Arc<std::sync::atomic::AtomicBool>,
     link: Link,
     server: Option<PolicyServer>,
     cfg: kubi_robot::config::RobotConfig,
@@ -272,7 +275,15 @@ impl Bench {
             }
             None => (None, (width.unwrap_or(320), height.unwrap_or(240))),
         };
+        let interrupted = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = interrupted.clone();
+        tokio::spawn(async move {
+            if tokio::signal::ctrl_c().await.is_ok() {
+                flag.store(true, Ordering::SeqCst);
+            }
+        });
         Ok(Bench {
+            interrupted,
             link,
             server,
             cfg,
@@ -312,15 +323,10 @@ impl Bench {
         let q0 = kubi_robot::hardware::Arm::read(&mut sim.arm())?.q;
         let neck0 = kubi_robot::hardware::Neck::read(&mut sim.neck())?;
         let agent = kubi_robot::agent::start(agent_cfg, &self.link, hw).await?;
-        let mut interrupted = false;
-        loop {
-            tokio::select! {
-                _ = tokio::signal::ctrl_c() => { interrupted = true; break; }
-                _ = tokio::time::sleep(Duration::from_millis(100)) => {
-                    if agent.finished() { break; }
-                }
-            }
+        while !agent.finished() && !self.interrupted.load(Ordering::SeqCst) {
+            tokio::time::sleep(Duration::from_millis(100)).await;
         }
+        let interrupted = self.interrupted.load(Ordering::SeqCst);
         let q1 = kubi_robot::hardware::Arm::read(&mut sim.arm())?.q;
         let neck1 = kubi_robot::hardware::Neck::read(&mut sim.neck())?;
         let ur5 = sim.arm_model();
@@ -470,6 +476,10 @@ async fn eval(a: EvalArgs) -> Result<()> {
     let mut successes = 0;
     let mut done = 0;
     for &p in &positions {
+        if bench.interrupted.load(Ordering::SeqCst) {
+            println!("interrupted before grid {p}");
+            break;
+        }
         let ep = match bench.episode(Some(p), Some(a.seconds)).await {
             Ok(ep) => ep,
             Err(e) => {

@@ -126,9 +126,10 @@ fn collect_train_export_serve_act() {
         assert_eq!(s["operator_mode"], "neck");
     }
 
-    // 3. Train the small networks from the recordings, export, check the export.
+    // 3. Train the small networks from the recordings, export, check the export. No frames
+    // held in memory: every episode's JPEGs go through the memory-mapped path a large set takes.
     let train_dir = dir.path().join("train");
-    run(
+    let out = run(
         Command::new(&py)
             .current_dir(root().join("models/train"))
             .args([
@@ -149,12 +150,14 @@ fn collect_train_export_serve_act() {
                 "--log-every",
                 "10",
             ])
+            .args(["--frames-memory-gib", "0"])
             .arg("--data")
             .arg(&rec)
             .arg("--out")
             .arg(&train_dir),
         "kubi_train.train",
     );
+    assert!(out.contains("3 episodes' frames memory-mapped"), "{out}");
     let metrics: serde_json::Value =
         serde_json::from_slice(&std::fs::read(train_dir.join("metrics.json")).unwrap()).unwrap();
     let log = metrics["log"].as_array().unwrap();

@@ -106,19 +106,48 @@ def quat_matrix(t: Sequence[float], q: Sequence[float]) -> np.ndarray:
 
 
 class JpegFrames:
-    """A lazy sequence of RGB frames: JPEG bytes in memory, decoded (Pillow) on each access."""
+    """A lazy sequence of RGB frames, decoded (Pillow) on each access. The JPEG bytes are held in
+    memory, or, after :meth:`spill`, in one file that is memory-mapped (the OS page cache keeps
+    what training touches, so a set larger than memory still trains)."""
 
     def __init__(self, jpegs: list[bytes], width: int, height: int):
-        self._jpegs = jpegs
+        self._jpegs: list[bytes] | None = jpegs
+        self._blob: np.ndarray | None = None
+        self._offsets = np.concatenate([[0], np.cumsum([len(j) for j in jpegs])]).astype(np.int64)
         self.shape = (len(jpegs), height, width, 3)
 
     def __len__(self) -> int:
-        return len(self._jpegs)
+        return self.shape[0]
+
+    def spill(self, path: Path) -> None:
+        """Write the JPEG bytes to ``path`` and read them from there from now on."""
+        if self._jpegs is None:
+            return
+        with open(path, "wb") as f:
+            for j in self._jpegs:
+                f.write(j)
+        if self.nbytes_compressed > 0:
+            self._blob = np.memmap(path, dtype=np.uint8, mode="r")
+        self._jpegs = None
+
+    @property
+    def spilled(self) -> bool:
+        return self._jpegs is None
+
+    def jpeg(self, t: int) -> bytes:
+        """The JPEG of frame ``t``, as recorded."""
+        if not 0 <= t < len(self):
+            raise IndexError(t)
+        if self._jpegs is not None:
+            return self._jpegs[t]
+        if self._blob is None:
+            return b""
+        return self._blob[self._offsets[t] : self._offsets[t + 1]].tobytes()
 
     def __getitem__(self, t: int) -> np.ndarray:
         from PIL import Image
 
-        with Image.open(io.BytesIO(self._jpegs[t])) as im:
+        with Image.open(io.BytesIO(self.jpeg(t))) as im:
             rgb = np.asarray(im.convert("RGB"))
         if rgb.shape != self.shape[1:]:
             raise RecordingError(f"frame {t}: JPEG is {rgb.shape}, camera info says {self.shape[1:]}")
@@ -126,7 +155,7 @@ class JpegFrames:
 
     @property
     def nbytes_compressed(self) -> int:
-        return sum(len(j) for j in self._jpegs)
+        return int(self._offsets[-1])
 
 
 @dataclass
@@ -379,11 +408,14 @@ class RecordingDataset:
     """Episodes from kubi recordings (files or folders of ``*.mcap``), filtered by outcome.
 
     Every selected episode is read once at construction (so a broken file fails early, with its
-    name); the JPEGs stay compressed in memory (~5.7 MB per second of 1280×720 recording) and
-    are decoded when a sample needs them.
+    name); the JPEGs stay compressed (~5.7 MB per second of 1280×720 recording) and are decoded
+    when a sample needs them. They are held in memory up to ``memory_limit_bytes`` in all; the
+    episodes read after that are spilled to files in ``spill_dir`` (default: a temporary folder
+    removed with the dataset) and memory-mapped.
     """
 
-    def __init__(self, paths: Iterable[str | Path], outcomes: Sequence[str] = ("success",), min_frames: int = 2):
+    def __init__(self, paths: Iterable[str | Path], outcomes: Sequence[str] = ("success",), min_frames: int = 2,
+                 memory_limit_bytes: int = 2 << 30, spill_dir: str | Path | None = None):
         for o in outcomes:
             if o not in OUTCOMES:
                 raise RecordingError(f"unknown outcome {o!r} (one of {', '.join(OUTCOMES)})")
@@ -391,6 +423,9 @@ class RecordingDataset:
         if not files:
             raise RecordingError("no .mcap files found")
         self.skipped: list[tuple[str, str]] = []
+        self._tmp = None
+        self._spill: Path | None = None
+        held = 0
         self.summaries: list[EpisodeSummary] = []
         self._episodes: list[data_mod.Episode] = []
         for f in files:
@@ -399,6 +434,12 @@ class RecordingDataset:
                 self.skipped.append((str(f), f"outcome {outcome}"))
                 continue
             ep, summary = read_episode(f, min_frames)
+            held += ep.left.nbytes_compressed + ep.right.nbytes_compressed
+            if held > memory_limit_bytes:
+                folder = self._spill_folder(spill_dir)
+                k = len(self._episodes)
+                ep.left.spill(folder / f"{k:05d}-left.jpegs")
+                ep.right.spill(folder / f"{k:05d}-right.jpegs")
             self._episodes.append(ep)
             self.summaries.append(summary)
         if not self._episodes:
@@ -410,6 +451,22 @@ class RecordingDataset:
         if len(sizes) != 1:
             raise RecordingError(f"the episodes have different image sizes: {sorted(sizes)}")
         self.image_size: tuple[int, int] = sizes.pop()
+
+    def _spill_folder(self, spill_dir: str | Path | None) -> Path:
+        if self._spill is None:
+            if spill_dir is None:
+                import tempfile
+
+                self._tmp = tempfile.TemporaryDirectory(prefix="kubi-frames-")
+                self._spill = Path(self._tmp.name)
+            else:
+                self._spill = Path(spill_dir)
+                self._spill.mkdir(parents=True, exist_ok=True)
+        return self._spill
+
+    @property
+    def spilled_episodes(self) -> int:
+        return sum(1 for e in self._episodes if e.left.spilled)
 
     def __len__(self) -> int:
         return len(self._episodes)

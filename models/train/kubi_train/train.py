@@ -114,12 +114,14 @@ def make_dataset(args) -> data_mod.Dataset:
 
     outcomes = OUTCOMES if args.outcomes == "all" else tuple(args.outcomes.split(","))
     try:
-        ds = RecordingDataset(args.data.split(","), outcomes)
+        ds = RecordingDataset(args.data.split(","), outcomes,
+                              memory_limit_bytes=int(args.frames_memory_gib * (1 << 30)))
     except RecordingError as e:
         raise SystemExit(f"train: {e}") from e
     frames = sum(s.frames for s in ds.summaries)
     print(f"train: {len(ds)} recorded episodes ({frames} frames, {ds.image_size[0]}×{ds.image_size[1]}) "
-          f"from {args.data}; skipped {len(ds.skipped)} ({', '.join(r for _, r in ds.skipped) or 'none'})")
+          f"from {args.data}; skipped {len(ds.skipped)} ({', '.join(r for _, r in ds.skipped) or 'none'}); "
+          f"{ds.spilled_episodes} episodes' frames memory-mapped from a temporary folder")
     return ds
 
 
@@ -200,6 +202,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--data", default="synthetic",
                     help="recordings: folders or .mcap files, comma-separated; or 'synthetic'")
+    ap.add_argument("--frames-memory-gib", type=float, default=2.0,
+                    help="recordings: JPEG bytes held in memory; the rest are memory-mapped from a temporary folder")
     ap.add_argument("--outcomes", default="success",
                     help="recordings: episode outcomes to train on, comma-separated (success,failure,unknown) or 'all'")
     ap.add_argument("--episodes", type=int, default=6, help="synthetic: episodes")

@@ -101,6 +101,35 @@ class Devices(unittest.TestCase):
                 train.pick_device("cuda")
 
 
+class Frames(unittest.TestCase):
+    def test_spilled_frames_read_back_the_same_jpegs_and_pixels(self):
+        import io
+
+        from PIL import Image
+
+        from kubi_train import recording
+
+        jpegs = []
+        for k in range(5):
+            buf = io.BytesIO()
+            Image.fromarray(pipeline.test_image(64, 48, k % 2)).save(buf, format="JPEG", quality=80)
+            jpegs.append(buf.getvalue())
+        mem = recording.JpegFrames(list(jpegs), 64, 48)
+        spilled = recording.JpegFrames(list(jpegs), 64, 48)
+        with tempfile.TemporaryDirectory() as d:
+            spilled.spill(__import__("pathlib").Path(d) / "x.jpegs")
+            self.assertTrue(spilled.spilled and not mem.spilled)
+            self.assertEqual(len(spilled), 5)
+            self.assertEqual(spilled.nbytes_compressed, sum(map(len, jpegs)))
+            for t in range(5):
+                self.assertEqual(spilled.jpeg(t), jpegs[t])
+                np.testing.assert_array_equal(spilled[t], mem[t])
+            self.assertEqual(mem[0].shape, (48, 64, 3))
+            with self.assertRaises(IndexError):
+                spilled.jpeg(5)
+            del spilled
+
+
 class RecordingMath(unittest.TestCase):
     """The pieces of kubi_train.recording that need no recording (the e2e loop in
     tests/e2e_loop.rs reads real ones)."""
