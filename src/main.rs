@@ -406,19 +406,10 @@ async fn demo(a: DemoArgs) -> Result<()> {
     let apple_end = sim.world().apple_position();
     let plate = sim.world().plate_position();
     let check = scene::plate_check(&apple_end, &plate);
-    let (off, on_plate) = (check.offset_m, check.on_plate);
     let secs = report.duration_s;
     println!(
-        "outcome: apple {} (centre {:.3} m from the plate's centre, z {:.3} m; started at {:.3}, {:.3})",
-        if on_plate {
-            "ON THE PLATE"
-        } else {
-            "NOT on the plate"
-        },
-        off,
-        apple_end.z,
-        apple0.x,
-        apple0.y
+        "outcome: {check}; started at {:.3}, {:.3}",
+        apple0.x, apple0.y
     );
     println!(
         "robot: {state_count} states ({:.1} Hz), {frame_count} stereo frames ({:.1} Hz) published",
@@ -482,7 +473,7 @@ async fn demo(a: DemoArgs) -> Result<()> {
     if !report.finished {
         bail!("the expert did not finish within {} s", a.timeout);
     }
-    if !on_plate {
+    if !check.on_plate {
         bail!("the apple did not end on the plate");
     }
     Ok(())

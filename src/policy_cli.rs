@@ -62,17 +62,15 @@ pub struct ServeArgs {
     duration: Option<f64>,
 }
 
+/// The simulated robot under a served policy: what `run` and `eval` share.
 #[derive(Debug, Args)]
-pub struct RunArgs {
+pub struct RobotPolicyArgs {
     /// The served policy's name.
     #[arg(long)]
     policy: String,
     /// Use the MuJoCo simulated robot (the only backend built so far).
     #[arg(long)]
     sim: bool,
-    /// Stop after this many seconds.
-    #[arg(long)]
-    duration: Option<f64>,
     /// Also serve the policy from this model directory in this process.
     #[arg(long, value_name = "DIR")]
     models: Option<PathBuf>,
@@ -89,6 +87,15 @@ pub struct RunArgs {
     /// `--models` serves in-process).
     #[arg(long, value_name = "ENDPOINT")]
     connect: Vec<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    robot: RobotPolicyArgs,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    duration: Option<f64>,
     /// Grid position of the apple (0..44; default: the scene's own); the run ends with the
     /// task's success test.
     #[arg(long)]
@@ -97,34 +104,14 @@ pub struct RunArgs {
 
 #[derive(Debug, Args)]
 pub struct EvalArgs {
-    /// The served policy's name.
-    #[arg(long)]
-    policy: String,
-    /// Use the MuJoCo simulated robot (the only backend built so far).
-    #[arg(long)]
-    sim: bool,
+    #[command(flatten)]
+    robot: RobotPolicyArgs,
     /// Grid positions to evaluate, comma-separated (default: all 44).
     #[arg(long, value_delimiter = ',')]
     positions: Vec<usize>,
     /// Seconds of policy control per position.
     #[arg(long, default_value_t = 30.0)]
     seconds: f64,
-    /// Also serve the policy from this model directory in this process.
-    #[arg(long, value_name = "DIR")]
-    models: Option<PathBuf>,
-    /// Per-eye camera size; must be the models' image size (default: the size in the
-    /// manifest with `--models`, else 320×240, the test models').
-    #[arg(long)]
-    width: Option<u32>,
-    #[arg(long)]
-    height: Option<u32>,
-    /// Robot TOML configuration (name, rates, watchdog, endpoints); see docs/robot.md.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Endpoint of the policy server (repeatable; default: `serve`'s default listener unless
-    /// `--models` serves in-process).
-    #[arg(long, value_name = "ENDPOINT")]
-    connect: Vec<String>,
 }
 
 pub async fn run(cmd: PolicyCommand) -> Result<()> {
@@ -229,18 +216,14 @@ struct Bench {
 }
 
 impl Bench {
-    async fn open(
-        policy: &str,
-        sim: bool,
-        models: Option<&PathBuf>,
-        config: Option<&PathBuf>,
-        connect: &[String],
-        (width, height): (Option<u32>, Option<u32>),
-    ) -> Result<Bench> {
+    async fn open(a: &RobotPolicyArgs) -> Result<Bench> {
         use kubi_robot::config::RobotConfig;
-        if !sim {
+        if !a.sim {
             bail!("only the simulated robot is built so far: pass --sim");
         }
+        let (policy, models, config, connect) =
+            (&a.policy, a.models.as_ref(), a.config.as_ref(), &a.connect);
+        let (width, height) = (a.width, a.height);
         let cfg = match config {
             Some(p) => RobotConfig::from_file(p)?,
             None => RobotConfig::default(),
@@ -392,16 +375,8 @@ struct Episode {
 impl Episode {
     fn outcome(&self) -> String {
         format!(
-            "apple {} ({:.3} m from the plate's centre, z {:.3} m; started at {:.3}, {:.3})",
-            if self.check.on_plate {
-                "ON THE PLATE"
-            } else {
-                "NOT on the plate"
-            },
-            self.check.offset_m,
-            self.check.apple_z,
-            self.apple_start[0],
-            self.apple_start[1]
+            "{}; started at {:.3}, {:.3}",
+            self.check, self.apple_start[0], self.apple_start[1]
         )
     }
 }
@@ -418,18 +393,10 @@ async fn run_policy(a: RunArgs) -> Result<()> {
     if let Some(d) = a.duration {
         check_seconds("--duration", d)?;
     }
-    let bench = Bench::open(
-        &a.policy,
-        a.sim,
-        a.models.as_ref(),
-        a.config.as_ref(),
-        &a.connect,
-        (a.width, a.height),
-    )
-    .await?;
+    let bench = Bench::open(&a.robot).await?;
     println!(
         "kubi run: simulated robot {:?} in policy mode under {:?} (camera {}×{}). Ctrl-C stops.",
-        bench.cfg.robot, a.policy, bench.width, bench.height
+        bench.cfg.robot, bench.policy, bench.width, bench.height
     );
     let ep = bench.episode(a.position, a.duration).await?;
     println!("stopped: {}", ep.summary);
@@ -456,18 +423,10 @@ async fn eval(a: EvalArgs) -> Result<()> {
             kubi_robot::scene::GRID.len()
         );
     }
-    let bench = Bench::open(
-        &a.policy,
-        a.sim,
-        a.models.as_ref(),
-        a.config.as_ref(),
-        &a.connect,
-        (a.width, a.height),
-    )
-    .await?;
+    let bench = Bench::open(&a.robot).await?;
     println!(
         "kubi eval: policy {:?} on the simulated robot, {} grid positions, {} s each (camera {}×{})",
-        a.policy,
+        bench.policy,
         positions.len(),
         a.seconds,
         bench.width,

@@ -267,12 +267,7 @@ impl JpegCodec {
     /// JPEGs are expanded to RGB. Empty, garbage or truncated input and unsupported JPEG
     /// variants (12-bit, arithmetic coding, lossless) give a [`JpegError`].
     pub fn decode_rgb(jpeg: &[u8], limits: DecodeLimits) -> Result<RgbImage, JpegError> {
-        let (width, height) = peek_dimensions(jpeg)?;
-        limits.check(width, height)?;
-        if !jpeg.ends_with(&[0xFF, 0xD9]) {
-            return Err(JpegError::Truncated("stream does not end with EOI"));
-        }
-        let len = rgb_len(width, height)?;
+        let (width, height, len) = checked_frame(jpeg, limits)?;
 
         let to_usize = |v: u32| usize::try_from(v).unwrap_or(usize::MAX);
         let options = DecoderOptions::default()
@@ -324,12 +319,7 @@ impl JpegCodec {
     /// zune-jpeg, keeping the parsing of network bytes in memory-safe code; here libjpeg-turbo
     /// parses them, behind the Rust header checks.
     pub fn decode_rgb_libjpeg(jpeg: &[u8], limits: DecodeLimits) -> Result<RgbImage, JpegError> {
-        let (width, height) = peek_dimensions(jpeg)?;
-        limits.check(width, height)?;
-        if !jpeg.ends_with(&[0xFF, 0xD9]) {
-            return Err(JpegError::Truncated("stream does not end with EOI"));
-        }
-        let len = rgb_len(width, height)?;
+        let (width, height, len) = checked_frame(jpeg, limits)?;
         let err = |e: turbojpeg::Error| JpegError::Decode(e.to_string());
         let mut d = turbojpeg::Decompressor::new().map_err(err)?;
         let header = d.read_header(jpeg).map_err(err)?;
@@ -355,6 +345,17 @@ impl JpegCodec {
             data,
         })
     }
+}
+
+/// The checks both decoders make before allocating: the frame header's size (within `limits`),
+/// the stream's end (EOI) and the RGB8 length.
+fn checked_frame(jpeg: &[u8], limits: DecodeLimits) -> Result<(u32, u32, usize), JpegError> {
+    let (width, height) = peek_dimensions(jpeg)?;
+    limits.check(width, height)?;
+    if !jpeg.ends_with(&[0xFF, 0xD9]) {
+        return Err(JpegError::Truncated("stream does not end with EOI"));
+    }
+    Ok((width, height, rgb_len(width, height)?))
 }
 
 fn decode_error(e: zune_jpeg::errors::DecodeErrors) -> JpegError {

@@ -280,6 +280,23 @@ pub struct PlateCheck {
     pub on_plate: bool,
 }
 
+impl std::fmt::Display for PlateCheck {
+    /// `apple ON THE PLATE (0.010 m from the plate's centre, z 0.782 m)` (or `NOT on the plate`).
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "apple {} ({:.3} m from the plate's centre, z {:.3} m)",
+            if self.on_plate {
+                "ON THE PLATE"
+            } else {
+                "NOT on the plate"
+            },
+            self.offset_m,
+            self.apple_z
+        )
+    }
+}
+
 /// The success test for an apple at `apple` and a plate centred at `plate` (world, m).
 pub fn plate_check(apple: &Vector3<f64>, plate: &Vector3<f64>) -> PlateCheck {
     let offset_m = (apple.xy() - plate.xy()).norm();
