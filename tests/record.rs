@@ -5,8 +5,9 @@
 //!   commands, gaze and head pose as the operator app does) is recorded in process;
 //!   every message the publishers counted is in the file, log times go forward per channel,
 //!   images decode, the metadata is there, Foxglove's schemas are used; a Python reader (the
-//!   PyPI `mcap` package, no Rust) decodes it too when the training venv exists. The file is
-//!   then replayed into a second recorder and the two episodes compared.
+//!   PyPI `mcap` package, no Rust) decodes it too, from the training venv (a missing venv fails
+//!   the test unless `KUBI_SKIP_PYTHON=1`). The file is then replayed into a second recorder
+//!   and the two episodes compared.
 //! - A `kubi record` child process is SIGKILLed mid-episode; `kubi dataset repair` salvages
 //!   the complete chunks and the result reads back.
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
@@ -17,16 +18,17 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use kubi_link::{Link, LinkConfig};
-use kubi_operator::record::{
-    self, EpisodeReader, Recorded, Recorder, RecorderConfig, RecorderReport, ReplayConfig, Topic,
-    schema::topics,
-};
 use kubi_protocol::camera::Intrinsics;
-use kubi_protocol::jpeg::{JpegCodec, testimage};
+use kubi_protocol::jpeg::JpegCodec;
 use kubi_protocol::keys::RobotKeys;
 use kubi_protocol::messages::*;
+use kubi_protocol::test_scene;
 use kubi_protocol::time::now_ns;
-use kubi_robot::scene;
+use kubi_record::{
+    self as record, EpisodeReader, Recorded, Recorder, RecorderConfig, RecorderReport,
+    ReplayConfig, Topic, schema::topics,
+};
+use kubi_robot_model::scene;
 
 const WAIT: Duration = Duration::from_secs(15);
 
@@ -73,13 +75,25 @@ fn assert_no_holes(msgs: &[Recorded], topics: &[Topic]) {
     }
 }
 
-/// The Python check, when `models/train/.venv` exists (made by `cargo xtask setup`).
+/// Set to `1` to skip the Python cross-check when `models/train/.venv` is missing (plain
+/// `cargo test` on a machine without the training venv). Without it a missing venv fails the
+/// test: `cargo xtask test` always builds the venv, so a skip there would hide a broken setup.
+const SKIP_PYTHON: &str = "KUBI_SKIP_PYTHON";
+
+/// The Python check with `models/train/.venv` (made by `cargo xtask setup`); `None` only when
+/// the venv is missing and `KUBI_SKIP_PYTHON=1` says to skip.
 fn python_reads(path: &Path) -> Option<serde_json::Value> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let python = root.join("models/train/.venv/bin/python");
     if !python.exists() {
+        let skip = std::env::var(SKIP_PYTHON).is_ok_and(|v| v == "1");
+        assert!(
+            skip,
+            "the Python check needs {}: run `cargo xtask setup`, or set {SKIP_PYTHON}=1 to skip it",
+            python.display()
+        );
         println!(
-            "skipping the Python check: {} does not exist (run `cargo xtask setup`)",
+            "skipping the Python check ({SKIP_PYTHON}=1): {} does not exist",
             python.display()
         );
         return None;
@@ -451,7 +465,7 @@ async fn a_teleoperation_episode_is_recorded_whole_and_replays_into_the_same_epi
 }
 
 fn frame(seq: u64) -> StereoFrame {
-    let (l, r) = testimage::stereo_pair(160, 90);
+    let (l, r) = test_scene::stereo_pair(160, 90);
     let (lj, rj) = JpegCodec::default().encode_stereo(&l, &r, 160, 90).unwrap();
     StereoFrame {
         width: 160,

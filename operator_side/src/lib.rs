@@ -9,8 +9,10 @@
 //! - leader-arm sources ([`leader`]: scripted, and a Dynamixel Protocol 2.0 reader tested
 //!   against a simulated servo bus, never on hardware);
 //! - the scripted expert operator for the simulated robot ([`expert`]) and its session runner
-//!   ([`session`]);
-//! - the MCAP recorder, replay and dataset tools ([`record`]).
+//!   ([`session`]).
+//!
+//! The MCAP recorder, replay and dataset tools are the crate `kubi-record`
+//! (`operator_side/record/`), which builds without the renderer.
 //!
 //! Must not: talk to the robot's hardware (it only speaks the protocol over the link), or load
 //! models.
@@ -19,7 +21,6 @@ pub mod app;
 pub mod expert;
 pub mod leader;
 pub mod projection;
-pub mod record;
 pub mod render;
 pub mod session;
 pub mod tracking;

@@ -1,4 +1,12 @@
-//! Recording and replay of demonstrations: MCAP files that Foxglove opens.
+//! # kubi-record — recording and replay of demonstrations
+//!
+//! For: MCAP files that Foxglove opens — recording a robot's topics off Zenoh into one file per
+//! episode, reading them back (also a file cut off by a crash), replaying them onto Zenoh,
+//! repairing them and summarising a folder of them. `kubi record`, `kubi collect`,
+//! `kubi operator --record` and offline tools use it without the renderer.
+//!
+//! Must not: render or pull in a renderer or window system (wgpu, winit), reach the robot
+//! agent or its hardware (it only hears and speaks the protocol over the link), or load models.
 //!
 //! - [`schema`]: the channels of a recording — Foxglove's protobuf schemas
 //!   (`foxglove.CompressedImage`, `foxglove.FrameTransforms`) built as a `FileDescriptorSet`, and
@@ -146,5 +154,5 @@ pub mod meta {
 
 /// The software version to write into recordings: this crate's version.
 pub fn default_software_version() -> String {
-    format!("kubi-operator {}", env!("CARGO_PKG_VERSION"))
+    format!("kubi-record {}", env!("CARGO_PKG_VERSION"))
 }

@@ -148,7 +148,7 @@ impl EpisodeWriter {
             .compression_threads(opts.compression_threads)
             .chunk_size(Some(opts.chunk_size.max(64 << 10)))
             .library(format!(
-                "kubi-operator/{} (mcap-rust)",
+                "kubi-record/{} (mcap-rust)",
                 env!("CARGO_PKG_VERSION")
             ));
         let mut mcap = options.create(BufWriter::with_capacity(1 << 20, file))?;

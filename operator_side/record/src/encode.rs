@@ -17,7 +17,7 @@ use kubi_protocol::geometry::STEREO_BASELINE_M;
 use kubi_protocol::messages::{NeckPose, RobotState, StereoFrame};
 use kubi_protocol::rotation::{Pose10, base_from_optical};
 use kubi_protocol::{Header, Message, MessageKind, PROTOCOL_VERSION};
-use kubi_robot::scene;
+use kubi_robot_model::scene;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use prost::Message as _;
 use serde::de::DeserializeOwned;
@@ -297,8 +297,9 @@ pub fn json_topic(kind: MessageKind) -> Option<&'static str> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use kubi_protocol::jpeg::{JpegCodec, testimage};
+    use kubi_protocol::jpeg::JpegCodec;
     use kubi_protocol::messages::*;
+    use kubi_protocol::test_scene;
     use serde_json::Value;
 
     fn header<M: Message>(seq: u64) -> Header {
@@ -306,7 +307,7 @@ mod tests {
     }
 
     fn frame() -> StereoFrame {
-        let (l, r) = testimage::stereo_pair(64, 48);
+        let (l, r) = test_scene::stereo_pair(64, 48);
         let (lj, rj) = JpegCodec::default().encode_stereo(&l, &r, 64, 48).unwrap();
         StereoFrame {
             width: 64,

@@ -2,27 +2,28 @@
 //! rate of the paper's setup (2×30 Hz 1280×720 JPEG, 125 Hz robot state, 90 Hz gaze), and the
 //! file size per minute of live data.
 //!
-//! Real wire payloads (envelope + bincode, real JPEGs of `kubi_protocol::jpeg::testimage`'s desk
+//! Real wire payloads (envelope + bincode, real JPEGs of `kubi_protocol::test_scene`'s desk
 //! scene, encoded once and reused) go through `EpisodeWriter::write_payload` — decode, encode into the
 //! Foxglove/JSON channels, zstd chunks — into a file in the temp dir, which is fsynced before the
 //! clock stops. Each repetition writes `--seconds` of live data as fast as it goes; the report
 //! gives medians over `--reps`.
 //!
 //! ```sh
-//! cargo bench -p kubi-operator --bench record                 # 10 s of live data × 5
-//! cargo bench -p kubi-operator --bench record -- --seconds 30 --reps 7
+//! cargo bench -p kubi-record --bench record                 # 10 s of live data × 5
+//! cargo bench -p kubi-record --bench record -- --seconds 30 --reps 7
 //! ```
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
 use std::time::Instant;
 
-use kubi_operator::record::{EpisodeMeta, EpisodeWriter, Topic, WriterOptions};
 use kubi_protocol::camera::Intrinsics;
 use kubi_protocol::geometry::STEREO_BASELINE_M;
-use kubi_protocol::jpeg::{JpegCodec, testimage};
+use kubi_protocol::jpeg::JpegCodec;
 use kubi_protocol::messages::*;
 use kubi_protocol::rotation::Pose10;
+use kubi_protocol::test_scene;
 use kubi_protocol::{Header, Message, encode};
+use kubi_record::{EpisodeMeta, EpisodeWriter, Topic, WriterOptions};
 
 const FRAME_HZ: u64 = 30;
 const STATE_HZ: u64 = 125;
@@ -55,7 +56,7 @@ fn main() {
     let (w, h) = (1280, 720);
     // DISTINCT frames, with sensor-like noise and a slow pan: identical JPEGs would let zstd
     // deduplicate whole frames inside a chunk and flatter both the rate and the file size.
-    let (l, r) = testimage::stereo_pair(w, h);
+    let (l, r) = test_scene::stereo_pair(w, h);
     let codec = JpegCodec::default();
     let mut rng = 0x9e37_79b9_7f4a_7c15u64;
     let mut noisy = |img: &[u8], shift: usize| -> Vec<u8> {
@@ -92,10 +93,10 @@ fn main() {
         .map(|f| (f.left_jpeg.len() + f.right_jpeg.len()) as f64 / 2e3)
         .sum::<f64>()
         / frames.len() as f64;
-    let tool = kubi_robot::scene::home_tcp();
+    let tool = kubi_robot_model::scene::home_tcp();
     let state = RobotState {
         step: 0,
-        joints: kubi_robot::scene::HOME_Q,
+        joints: kubi_robot_model::scene::HOME_Q,
         ee_pose: Pose10::from_isometry(&tool, 0.0).to_array(),
         neck: NeckPose::new(0.3, 0.6),
         mode: Mode::Teleop,

@@ -144,7 +144,7 @@ pub fn repair(input: &Path, output: &Path) -> Result<RepairReport, RecordError> 
         .compression_level(1)
         .compression_threads(0)
         .library(format!(
-            "kubi-operator/{} repair (mcap-rust)",
+            "kubi-record/{} repair (mcap-rust)",
             env!("CARGO_PKG_VERSION")
         ))
         .create(BufWriter::with_capacity(1 << 20, file))?;
@@ -214,9 +214,9 @@ pub fn repair(input: &Path, output: &Path) -> Result<RepairReport, RecordError> 
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::record::reader::{EpisodeReader, Recorded};
-    use crate::record::writer::{EpisodeMeta, EpisodeWriter, WriterOptions};
-    use crate::record::{Topic, info};
+    use crate::reader::{EpisodeReader, Recorded};
+    use crate::writer::{EpisodeMeta, EpisodeWriter, WriterOptions};
+    use crate::{Topic, info};
     use kubi_protocol::messages::{EpisodeInfo, Outcome, RobotState};
     use kubi_protocol::{Header, encode};
     use std::time::Duration;
