@@ -1,46 +1,55 @@
-//! End to end: `kubi demo` (the README's main job) completes a pick-and-place with the active
-//! neck from an out-of-view apple, and writes the operator's frames.
+//! End to end: `kubi demo` (the README's main job, `kubi::demo::run`) completes a pick-and-place
+//! with the active neck from an out-of-view apple, and writes the operator's frames; asserted on
+//! its typed report.
 #![allow(clippy::unwrap_used)]
 
-use std::process::Command;
-
-#[test]
-fn demo_puts_the_apple_on_the_plate() {
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn demo_puts_the_apple_on_the_plate() {
     let out = std::env::temp_dir().join(format!("kubi-demo-{}", std::process::id()));
-    let run = Command::new(env!("CARGO_BIN_EXE_kubi"))
-        .args([
-            "demo",
-            "--position",
-            "1",
-            "--width",
-            "160",
-            "--height",
-            "90",
-            "--hmd-width",
-            "360",
-            "--hmd-height",
-            "400",
-            "--png-every",
-            "45",
-            "--out",
-        ])
-        .arg(&out)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&run.stdout);
+    let out_arg = out.to_string_lossy().into_owned();
+    let args: kubi::demo::DemoArgs = kubi::parse_args(&[
+        "--position",
+        "1",
+        "--width",
+        "160",
+        "--height",
+        "90",
+        "--hmd-width",
+        "360",
+        "--hmd-height",
+        "400",
+        "--png-every",
+        "45",
+        "--out",
+        &out_arg,
+    ])
+    .unwrap();
+    let report = kubi::demo::run(&args).await.unwrap();
+    assert!(report.plan.out_of_view, "grid 1 starts out of view");
     assert!(
-        run.status.success(),
-        "demo failed:\n{stdout}\n{}",
-        String::from_utf8_lossy(&run.stderr)
+        report.session.finished,
+        "the expert did not finish: {report:?}"
     );
-    assert!(stdout.contains("OUT of view"), "{stdout}");
-    assert!(stdout.contains("apple ON THE PLATE"), "{stdout}");
-    assert!(stdout.contains("camera-to-photon"), "{stdout}");
+    assert!(report.check.on_plate, "{}", report.check);
+    assert!(report.succeeded());
+    // The robot streamed and the operator saw it: frames at a camera-like rate, every one
+    // decodable, and a finite camera-to-photon latency.
+    let secs = report.session.duration_s;
+    assert!(report.frames_published as f64 / secs > 5.0, "{report:?}");
+    let app = &report.session.app;
+    assert_eq!(app.decode_errors, 0);
+    assert!(app.frames_shown > 10 && app.commands > 100, "{app:?}");
+    assert!(app.camera_to_photon_ms.0 > 0.0 && app.camera_to_photon_ms.1.is_finite());
     let pngs: Vec<_> = std::fs::read_dir(&out)
         .unwrap()
         .map(|e| e.unwrap().path())
         .collect();
     assert!(pngs.len() >= 5, "only {} frames written", pngs.len());
+    assert_eq!(
+        pngs.len(),
+        report.pngs_saved,
+        "the report counts the files written"
+    );
     // HMD frames: both 360×400 eyes side by side, mostly showing the camera image (not only the
     // dark background).
     let file = std::fs::File::open(&pngs[pngs.len() / 2]).unwrap();

@@ -1,8 +1,9 @@
-//! The tiny end-to-end loop of the models: `kubi collect` records scripted demonstrations on the
-//! simulated robot → `kubi_train.recording` reads them back as training data → `kubi_train.train`
-//! trains the small networks for a few steps from those recordings and exports ONNX → `kubi
-//! serve` serves them in its own process → `kubi run --sim` acts under the served policy over
-//! loopback Zenoh for a few seconds. Success at the task is not expected at this scale; that the
+//! The tiny end-to-end loop of the models: `kubi collect` (`kubi::collect::run`) records scripted
+//! demonstrations on the simulated robot → `kubi_train.recording` reads them back as training
+//! data → `kubi_train.train` trains the small networks for a few steps from those recordings and
+//! exports ONNX → `kubi serve` serves them in its own process → `kubi run --sim`
+//! (`kubi::policy::run`) acts under the served policy over loopback Zenoh for a few seconds. The
+//! Rust steps are asserted on their typed reports. Success at the task is not expected at this scale; that the
 //! robot moves under the policy, with every query answered and nothing rejected, is.
 //!
 //! Needs PyTorch in `models/train/.venv` (`cargo xtask setup --train`), hence the feature
@@ -46,55 +47,57 @@ fn run(cmd: &mut Command, what: &str) -> String {
     stdout
 }
 
-/// The number right before `label` in `text` (`"… 12 replies …"` → 12 for `" replies"`).
-fn number_before(text: &str, label: &str) -> f64 {
-    let head = text
-        .split(label)
-        .next()
-        .unwrap_or_else(|| panic!("no {label:?} in {text}"));
-    head.rsplit([' ', '('])
-        .next()
-        .and_then(|n| n.parse().ok())
-        .unwrap_or_else(|| panic!("no number before {label:?} in {text}"))
-}
-
-/// The number right after `label` (`"moved 0.123 rad"` → 0.123 for `"moved "`).
-fn number_after(text: &str, label: &str) -> f64 {
-    let (_, tail) = text
-        .split_once(label)
-        .unwrap_or_else(|| panic!("no {label:?} in {text}"));
-    tail.split([' ', ','])
-        .next()
-        .and_then(|n| n.parse().ok())
-        .unwrap_or_else(|| panic!("no number after {label:?} in {text}"))
-}
-
-#[test]
-fn collect_train_export_serve_act() {
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn collect_train_export_serve_act() {
     let py = python();
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("recordings");
     let kubi = env!("CARGO_BIN_EXE_kubi");
 
     // 1. Scripted demonstrations, recorded (three grid positions in view at the rest pose).
-    let out = run(
-        Command::new(kubi)
-            .args(["collect", "--episodes", "3", "--robot", "e2e-collect"])
-            .args(["--positions", "12,20,27", "--seed", "0"])
-            .args(["--width", WIDTH, "--height", HEIGHT])
-            .args([
-                "--hmd-width",
-                "360",
-                "--hmd-height",
-                "400",
-                "--timeout",
-                "60",
-            ])
-            .arg("--out")
-            .arg(&rec),
-        "kubi collect",
+    let rec_arg = rec.to_string_lossy().into_owned();
+    let args: kubi::collect::CollectArgs = kubi::parse_args(&[
+        "--episodes",
+        "3",
+        "--robot",
+        "e2e-collect",
+        "--positions",
+        "12,20,27",
+        "--seed",
+        "0",
+        "--width",
+        WIDTH,
+        "--height",
+        HEIGHT,
+        "--hmd-width",
+        "360",
+        "--hmd-height",
+        "400",
+        "--timeout",
+        "60",
+        "--out",
+        &rec_arg,
+    ])
+    .unwrap();
+    let t0 = Instant::now();
+    let collected = kubi::collect::run(&args, &mut |e| println!("{e:?}"))
+        .await
+        .unwrap();
+    println!("--- kubi collect ({:.1} s)", t0.elapsed().as_secs_f64());
+    assert_eq!(collected.episodes.len(), 3);
+    assert_eq!(
+        collected
+            .episodes
+            .iter()
+            .map(|e| e.grid)
+            .collect::<Vec<_>>(),
+        [12, 20, 27]
     );
-    assert!(out.contains("collected 3 episodes"), "{out}");
+    assert_eq!(collected.messages_dropped, 0);
+    for e in &collected.episodes {
+        assert!(e.file.path.exists(), "{e:?}");
+        assert!(e.frames_published > 100, "{e:?}");
+    }
     let files: Vec<_> = std::fs::read_dir(&rec)
         .unwrap()
         .filter_map(|e| e.ok())
@@ -205,31 +208,41 @@ fn collect_train_export_serve_act() {
         "robot = \"e2e-run\"\n[link]\nlisten = [\"tcp/127.0.0.1:0\"]\n",
     )
     .unwrap();
+    let config_arg = config.to_string_lossy().into_owned();
+    let args: kubi::policy::RunArgs = kubi::parse_args(&[
+        "--sim",
+        "--policy",
+        "e2e",
+        "--duration",
+        "5",
+        "--width",
+        WIDTH,
+        "--height",
+        HEIGHT,
+        "--connect",
+        &locator,
+        "--config",
+        &config_arg,
+    ])
+    .unwrap();
     let t0 = Instant::now();
-    let out = run(
-        Command::new(kubi)
-            .args(["run", "--sim", "--policy", "e2e", "--duration", "5"])
-            .args(["--width", WIDTH, "--height", HEIGHT, "--connect", &locator])
-            .arg("--config")
-            .arg(&config),
-        "kubi run",
-    );
+    let ran = kubi::policy::run(&args, &kubi::Stop::new(), |_| {}).await;
     let _ = serve.kill();
     let _ = serve.wait();
+    let ran = ran.unwrap();
+    println!(
+        "--- kubi run ({:.1} s)\n{ran:?}",
+        t0.elapsed().as_secs_f64()
+    );
     assert!(t0.elapsed() < Duration::from_secs(60));
-    let replies = number_before(&out, " replies");
-    let errors = number_before(&out, " errors");
-    let steps = number_before(&out, " steps commanded");
-    let neck = number_after(&out, "neck moved ");
-    let tool = number_after(&out, "tool moved ");
     // 5 s of 30 Hz frames, one query in flight: a reply per small-model inference (~10 ms).
-    assert!(replies >= 30.0, "{out}");
-    assert_eq!(errors, 0.0, "{out}");
-    assert!(steps >= 60.0, "{out}");
+    assert!(ran.policy_replies >= 30, "{ran:?}");
+    assert_eq!(ran.policy_errors, 0, "{ran:?}");
+    assert!(ran.policy_steps >= 60, "{ran:?}");
     // Trained on demonstrations, the policy's targets are poses the arm can reach and neck
     // motions the expert made: the robot moves.
     assert!(
-        neck > 0.01 || tool > 0.005,
-        "the robot did not move under the policy: {out}"
+        ran.motion.neck_rad > 0.01 || ran.motion.tool_m > 0.005,
+        "the robot did not move under the policy: {ran:?}"
     );
 }

@@ -11,8 +11,8 @@ use kubi_link::{Delivery, Link, LinkConfig, Subscriber};
 use kubi_models::server::PolicyServer;
 use kubi_models::{Pipeline, PipelineOptions};
 use kubi_protocol::messages::{Mode, RobotState, faults};
-use kubi_robot::agent::{self, AgentConfig, PolicyClient, TimeMode};
-use kubi_robot::sim::{Sim, SimCameraConfig};
+use kubi_robot::agent::{AgentConfig, PolicyClient, TimeMode};
+use kubi_robot::sim::{SimCameraConfig, SimRobot, SimSetup};
 
 const WAIT: Duration = Duration::from_secs(30);
 
@@ -58,7 +58,6 @@ async fn sim_robot_acts_under_the_served_policy_and_holds_when_it_stops() {
         .await
         .unwrap();
 
-    let sim = Sim::load(1_000_000_000).unwrap();
     let cfg = AgentConfig {
         time: TimeMode::Paced,
         policy: Some(PolicyClient {
@@ -72,17 +71,17 @@ async fn sim_robot_acts_under_the_served_policy_and_holds_when_it_stops() {
         .subscribe::<RobotState>("kubi/sim/state", Delivery::Latest)
         .await
         .unwrap();
-    let agent = agent::start(
-        cfg,
-        &robot_link,
-        sim.hardware(SimCameraConfig {
+    let setup = SimSetup {
+        agent: cfg,
+        camera: SimCameraConfig {
             width: 320,
             height: 240,
-        }),
-    )
-    .await
-    .unwrap();
-    let stats = agent.stats.clone();
+        },
+        start_ns: 1_000_000_000,
+        apple: None,
+    };
+    let agent = SimRobot::start(&robot_link, setup).await.unwrap();
+    let stats = agent.stats().clone();
 
     // The first replies arrive and get executed.
     let deadline = Instant::now() + WAIT;

@@ -1,90 +1,105 @@
-//! End to end: `kubi run --sim --models DIR` (robot and inference server in one process, the
-//! committed neck test models) runs in policy mode for 2 s and reports replies executed.
+//! End to end, in one process: `kubi run --sim --models DIR` and `kubi eval` (robot and
+//! inference server in one process, the committed neck test models), called as the library
+//! functions the CLI calls, asserted on their typed reports.
 #![allow(clippy::unwrap_used)]
 
-use std::process::Command;
+use kubi::Stop;
+use kubi::policy::{EvalArgs, RunArgs};
 
-#[test]
-fn kubi_run_executes_the_served_policy() {
-    let dir = std::env::temp_dir().join(format!("kubi-run-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+/// A robot configuration on an ephemeral loopback port.
+fn config(dir: &std::path::Path, robot: &str) -> String {
+    std::fs::create_dir_all(dir).unwrap();
     let config = dir.join("robot.toml");
     std::fs::write(
         &config,
-        "robot = \"run-test\"\n[link]\nlisten = [\"tcp/127.0.0.1:0\"]\n",
+        format!("robot = \"{robot}\"\n[link]\nlisten = [\"tcp/127.0.0.1:0\"]\n"),
     )
     .unwrap();
-    let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/testdata/neck");
-    let run = Command::new(env!("CARGO_BIN_EXE_kubi"))
-        .args([
-            "run",
-            "--sim",
-            "--policy",
-            "neck",
-            "--duration",
-            "2",
-            "--config",
-        ])
-        .arg(&config)
-        .arg("--models")
-        .arg(&models)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(
-        run.status.success(),
-        "kubi run failed:\n{stdout}\n{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    let replies: u64 = stdout
-        .split(" replies")
-        .next()
-        .and_then(|s| s.rsplit(' ').next())
-        .and_then(|n| n.parse().ok())
-        .unwrap_or(0);
-    assert!(replies >= 10, "{stdout}");
-    assert!(stdout.contains(" 0 errors"), "{stdout}");
+    config.to_string_lossy().into_owned()
+}
+
+fn models() -> String {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("models/testdata/neck")
+        .to_string_lossy()
+        .into_owned()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn kubi_run_executes_the_served_policy() {
+    let dir = std::env::temp_dir().join(format!("kubi-run-cli-{}", std::process::id()));
+    let config = config(&dir, "run-test");
+    let models = models();
+    let args: RunArgs = kubi::parse_args(&[
+        "--sim",
+        "--policy",
+        "neck",
+        "--duration",
+        "2",
+        "--config",
+        &config,
+        "--models",
+        &models,
+    ])
+    .unwrap();
+    let mut started = None;
+    let run = kubi::policy::run(&args, &Stop::new(), |b| {
+        started = Some((b.config.robot.clone(), b.width, b.height));
+    })
+    .await
+    .unwrap();
+    // The bench took the models' image size and the configuration's name.
+    assert_eq!(started, Some(("run-test".to_owned(), 320, 240)));
+    assert!(run.policy_replies >= 10, "{run:?}");
+    assert_eq!(run.policy_errors, 0, "{run:?}");
+    assert!(run.policy_steps > 0, "{run:?}");
+    assert!(!run.interrupted);
+    // 2 s at 125 Hz.
+    assert_eq!(run.ticks, 250, "{run:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-#[test]
-fn kubi_eval_runs_each_grid_position_from_a_fresh_sim() {
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn kubi_eval_runs_each_grid_position_from_a_fresh_sim() {
     let dir = std::env::temp_dir().join(format!("kubi-eval-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let config = dir.join("robot.toml");
-    std::fs::write(
+    let config = config(&dir, "eval-test");
+    let models = models();
+    let args: EvalArgs = kubi::parse_args(&[
+        "--sim",
+        "--policy",
+        "neck",
+        "--positions",
+        "5,30",
+        "--seconds",
+        "1.5",
+        "--config",
         &config,
-        "robot = \"eval-test\"\n[link]\nlisten = [\"tcp/127.0.0.1:0\"]\n",
-    )
+        "--models",
+        &models,
+    ])
     .unwrap();
-    let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/testdata/neck");
-    let out = Command::new(env!("CARGO_BIN_EXE_kubi"))
-        .args(["eval", "--sim", "--policy", "neck", "--positions", "5,30"])
-        .args(["--seconds", "1.5", "--config"])
-        .arg(&config)
-        .arg("--models")
-        .arg(&models)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "kubi eval failed:\n{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    for p in [5usize, 30] {
-        let cell = kubi_robot::scene::GRID[p];
-        let line = stdout
-            .lines()
-            .find(|l| l.starts_with(&format!("grid {p:2}:")))
-            .unwrap_or_else(|| panic!("no line for grid {p}:\n{stdout}"));
-        // The apple started in that cell.
-        assert!(
-            line.contains(&format!("started at {:.3}, {:.3}", cell.x, cell.y)),
-            "{line}"
-        );
+    let mut seen = Vec::new();
+    let report = kubi::policy::eval(&args, &Stop::new(), |_, _| {}, &mut |t| {
+        seen.push(t.position)
+    })
+    .await
+    .unwrap();
+    assert_eq!(seen, [5, 30]);
+    assert_eq!(report.trials.len(), 2);
+    assert_eq!(report.interrupted_at, None);
+    for t in &report.trials {
+        let cell = kubi_robot_model::scene::GRID[t.position];
+        let run = t.run.as_ref().unwrap();
+        // The apple started in that cell, from a fresh simulator each time.
+        assert!((run.apple_start[0] - cell.x).abs() < 1e-9, "{run:?}");
+        assert!((run.apple_start[1] - cell.y).abs() < 1e-9, "{run:?}");
+        assert!(run.policy_replies > 0, "{run:?}");
     }
     // Random-weight test models do not solve the task.
-    assert!(stdout.contains("success rate: 0/2"), "{stdout}");
+    assert_eq!(report.successes(), 0);
+    // A position off the grid is refused before anything runs.
+    let bad: EvalArgs =
+        kubi::parse_args(&["--sim", "--policy", "neck", "--positions", "44"]).unwrap();
+    assert!(kubi::policy::eval_positions(&bad).is_err());
     let _ = std::fs::remove_dir_all(&dir);
 }

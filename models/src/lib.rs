@@ -4,8 +4,9 @@
 //! `models/train/` (PyTorch: training, export, the `manifest.json` contract); this crate reads
 //! and checks the manifest ([`manifest`]), opens the graphs with ONNX Runtime through `ort`
 //! ([`runtime`], [`pipeline`]), and does the little glue the graphs leave out: integer crops
-//! ([`crop`]), the two-stage gaze's Eq. 1–2 ([`gaze`]), and ACT's temporal ensemble
-//! ([`ensemble`]). Resizing and all normalisation are inside the graphs ([`preprocess`]), so
+//! ([`crop`]), and the two-stage gaze's Eq. 1–2 ([`gaze`]). ACT's temporal ensemble is the
+//! robot's (`kubi_robot::executor::ensemble`): the robot executes chunks, the server only makes
+//! them. Resizing and all normalisation are inside the graphs ([`preprocess`]), so
 //! Rust and Python cannot disagree about them. The contract is documented in `docs/models.md`.
 //!
 //! The inference server ([`server`]) answers `Observation` queries over `kubi-link` with the
@@ -16,7 +17,6 @@
 //! setup` extracted), or panic on data from files or the network.
 
 pub mod crop;
-pub mod ensemble;
 pub mod error;
 pub mod gaze;
 pub mod manifest;
@@ -26,7 +26,6 @@ pub mod runtime;
 pub mod server;
 pub mod testimage;
 
-pub use ensemble::TemporalEnsemble;
 pub use error::ModelError;
 pub use manifest::{Manifest, ManifestError, Variant};
 pub use pipeline::{

@@ -21,12 +21,13 @@ use std::sync::{Arc, Mutex};
 use kubi_protocol::geometry::clamp_neck;
 use kubi_protocol::messages::{HeadPose, NeckPose};
 use kubi_protocol::rotation::neck_for_direction;
-use kubi_robot::kinematics::Ur5;
-use kubi_robot::scene::{self, Eye};
+use kubi_robot_model::RobotModel;
+use kubi_robot_model::kinematics::{IkError, Ur5};
+use kubi_robot_model::scene;
 use nalgebra::{Isometry3, Translation3, Vector3};
 
 use crate::leader::{LeaderArm, LeaderError, LeaderSample};
-use crate::projection::{EyeRig, Side, head_pose_for_neck};
+use crate::projection::{EyeRig, head_pose_for_neck};
 use crate::tracking::{
     DisplayedFrame, EyeSample, EyeTracker, FixationEyes, GazeNoise, HeadSample, HeadTracker,
     TrackingError,
@@ -135,13 +136,14 @@ pub struct ExpertOutput {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ExpertError {
     #[error("no inverse kinematics solution on the way to {0:?}: {1}")]
-    Ik(Vector3<f64>, String),
+    Ik(Vector3<f64>, #[source] IkError),
 }
 
 /// The scripted expert.
 #[derive(Debug, Clone)]
 pub struct Expert {
     cfg: ExpertConfig,
+    model: RobotModel,
     ur5: Ur5,
     plate: Vector3<f64>,
     phase: Phase,
@@ -157,11 +159,13 @@ pub struct Expert {
 }
 
 impl Expert {
-    /// Start at the robot's current joints `q`.
-    pub fn new(cfg: ExpertConfig, ur5: Ur5, q: [f64; 6]) -> Self {
+    /// Start at the robot's current joints `q`, planning with the robot's body `model`.
+    pub fn new(cfg: ExpertConfig, model: &RobotModel, q: [f64; 6]) -> Self {
+        let ur5 = model.ur5();
         let from = ur5.fk_world(&q).translation.vector;
         Expert {
             cfg,
+            model: *model,
             ur5,
             plate: Vector3::new(
                 scene::PLATE_CENTRE[0],
@@ -216,7 +220,7 @@ impl Expert {
         self.q = self
             .ur5
             .ik_world(&pose, &self.q)
-            .map_err(|e| ExpertError::Ik(tcp, e.to_string()))?;
+            .map_err(|e| ExpertError::Ik(tcp, e))?;
         self.gripper = grip;
 
         // Attention: the apple until it is on its way, then the plate.
@@ -226,7 +230,7 @@ impl Expert {
             }
             _ => apple,
         };
-        let pivot = Vector3::from(scene::NECK_PIVOT);
+        let pivot = Vector3::from(self.model.head.neck_pivot);
         let (yaw, pitch) = neck_for_direction(&(attended - pivot)).unwrap_or((0.0, 0.0));
         let alpha = 1.0 - (-dt / self.cfg.head_lag_s.max(1e-3)).exp();
         self.head.yaw += alpha * (yaw - self.head.yaw);
@@ -286,21 +290,10 @@ impl std::fmt::Debug for Driver {
     }
 }
 
-/// The camera poses of the desk scene, for the eyes to see the target as the cameras do.
-pub fn scene_camera(neck: &NeckPose, side: Side) -> Isometry3<f64> {
-    scene::camera_pose(
-        neck,
-        match side {
-            Side::Left => Eye::Left,
-            Side::Right => Eye::Right,
-        },
-    )
-}
-
 impl ScriptedOperator {
     /// `apple` gives the true apple position (the sim's ground truth).
     pub fn new(expert: Expert, rig: EyeRig, apple: Box<dyn Fn() -> Vector3<f64> + Send>) -> Self {
-        let eyes = FixationEyes::new(scene_camera, rig, expert.cfg.gaze_noise, expert.cfg.seed);
+        let eyes = FixationEyes::new(expert.model, rig, expert.cfg.gaze_noise, expert.cfg.seed);
         ScriptedOperator {
             inner: Arc::new(Mutex::new(Driver {
                 expert,
@@ -414,13 +407,12 @@ mod tests {
     use super::*;
 
     fn run(neck: NeckMode) -> (Vec<ExpertOutput>, Expert) {
-        let ur5 = scene::arm();
         let mut e = Expert::new(
             ExpertConfig {
                 neck,
                 ..Default::default()
             },
-            ur5,
+            &RobotModel::desk(),
             scene::HOME_Q,
         );
         let apple = scene::GRID[0].apple_centre();
@@ -481,7 +473,7 @@ mod tests {
     #[test]
     fn scripted_operator_sources_agree_with_the_expert() {
         let apple = scene::GRID[5].apple_centre();
-        let e = Expert::new(ExpertConfig::default(), scene::arm(), scene::HOME_Q);
+        let e = Expert::new(ExpertConfig::default(), &RobotModel::desk(), scene::HOME_Q);
         let op = ScriptedOperator::new(e, EyeRig::default(), Box::new(move || apple));
         let mut head = op.head_tracker();
         let mut arm = op.leader();

@@ -6,7 +6,7 @@
 use std::time::{Duration, Instant};
 
 use kubi_link::Link;
-use kubi_robot::kinematics::Ur5;
+use kubi_robot_model::RobotModel;
 use nalgebra::Vector3;
 
 use crate::app::{AppConfig, AppError, AppReport, OperatorApp, Sources, StepInfo};
@@ -36,8 +36,8 @@ pub struct SessionConfig {
     /// Robot name (keys under `kubi/<robot>/`).
     pub robot: String,
     pub expert: ExpertConfig,
-    /// The robot's arm as mounted (from the scene).
-    pub ur5: Ur5,
+    /// The robot's body (arm mount, head geometry): the expert plans and fixates with it.
+    pub model: RobotModel,
     /// The HMD eye displays rendered headless.
     pub display: EyeDisplay,
     pub view: ViewMode,
@@ -80,7 +80,11 @@ pub async fn run_scripted(
 
     // The expert starts from the robot's joints: connect with placeholder sources first, read
     // the state, then hand the app the expert.
-    let placeholder = Expert::new(session.expert, session.ur5, kubi_robot::scene::HOME_Q);
+    let placeholder = Expert::new(
+        session.expert,
+        &session.model,
+        kubi_robot_model::scene::HOME_Q,
+    );
     let probe = ScriptedOperator::new(placeholder, cfg.rig, Box::new(Vector3::zeros));
     let mut app = OperatorApp::connect(
         link,
@@ -94,7 +98,7 @@ pub async fn run_scripted(
     .await?;
     let start = Instant::now();
     let state = tokio::task::block_in_place(|| app.enter_teleop(session.timeout))?;
-    let expert = Expert::new(session.expert, session.ur5, state.joints);
+    let expert = Expert::new(session.expert, &session.model, state.joints);
     let op = ScriptedOperator::new(expert, cfg.rig, apple);
     app.set_sources(Sources {
         head: op.head_tracker(),

@@ -9,7 +9,8 @@
 use kubi_protocol::geometry::clamp_neck;
 use kubi_protocol::messages::{GazeSample, HeadPose, NeckPose};
 use kubi_protocol::rand::SplitMix64;
-use nalgebra::{Isometry3, Point2, Point3, Unit, UnitQuaternion, Vector3};
+use kubi_robot_model::{Eye, RobotModel};
+use nalgebra::{Point2, Point3, Unit, UnitQuaternion, Vector3};
 
 use crate::projection::{
     EyeRay, EyeRig, ImageModel, Side, VirtualPlane, eye_ray_world, gaze_on_plane, head_isometry,
@@ -227,23 +228,18 @@ impl GazeNoise {
 pub struct FixationEyes {
     /// The target in the robot's world frame; `None` looks straight ahead.
     pub target: Option<Vector3<f64>>,
-    /// Each camera's pose in the robot's world for a neck pose (from the robot's scene).
-    camera: fn(&NeckPose, Side) -> Isometry3<f64>,
+    /// The robot's body: each camera's pose in the robot's world for a neck pose.
+    model: RobotModel,
     pub noise: GazeNoise,
     rig: EyeRig,
     rng: SplitMix64,
 }
 
 impl FixationEyes {
-    pub fn new(
-        camera: fn(&NeckPose, Side) -> Isometry3<f64>,
-        rig: EyeRig,
-        noise: GazeNoise,
-        seed: u64,
-    ) -> Self {
+    pub fn new(model: RobotModel, rig: EyeRig, noise: GazeNoise, seed: u64) -> Self {
         FixationEyes {
             target: None,
-            camera,
+            model,
             noise,
             rig,
             rng: SplitMix64::new(seed),
@@ -253,7 +249,11 @@ impl FixationEyes {
     /// Where the target appears in `side`'s image of `view` (no noise), if in front of the camera.
     pub fn target_pixel(&self, view: &DisplayedFrame, side: Side) -> Option<Point2<f64>> {
         let target = self.target?;
-        let cam = (self.camera)(&view.neck, side);
+        let eye = match side {
+            Side::Left => Eye::Left,
+            Side::Right => Eye::Right,
+        };
+        let cam = self.model.camera_pose(&view.neck, eye);
         view.image
             .intrinsics
             .project(&(cam.inverse() * Point3::from(target)).coords)
@@ -307,9 +307,7 @@ mod tests {
     use super::*;
     use crate::projection::{ViewMode, plane_for};
     use kubi_protocol::camera::Intrinsics;
-    use kubi_robot::scene;
-
-    use crate::expert::scene_camera as camera;
+    use kubi_robot_model::scene;
 
     fn view(neck: NeckPose, head: &HeadPose) -> DisplayedFrame {
         let image = ImageModel {
@@ -336,7 +334,7 @@ mod tests {
             stamp_ns: 1,
         };
         let v = view(neck, &head.pose);
-        let mut eyes = FixationEyes::new(camera, EyeRig::default(), GazeNoise::NONE, 1);
+        let mut eyes = FixationEyes::new(RobotModel::desk(), EyeRig::default(), GazeNoise::NONE, 1);
         eyes.target = Some(scene::GRID[20].apple_centre());
         let s = eyes.eyes(1, &head, Some(&v)).unwrap();
         let g = gaze_sample(&head, &s, &v, &EyeRig::default());
@@ -367,8 +365,13 @@ mod tests {
             stamp_ns: 1,
         };
         let v = view(neck, &head.pose);
-        let mut eyes = FixationEyes::new(camera, EyeRig::default(), GazeNoise::default(), 3);
-        let cam = camera(&neck, Side::Left);
+        let mut eyes = FixationEyes::new(
+            RobotModel::desk(),
+            EyeRig::default(),
+            GazeNoise::default(),
+            3,
+        );
+        let cam = RobotModel::desk().camera_pose(&neck, Eye::Left);
         let spread = |eyes: &mut FixationEyes, t: Vector3<f64>| {
             eyes.target = Some(t);
             let truth = eyes.target_pixel(&v, Side::Left).unwrap();

@@ -7,7 +7,7 @@
 use std::time::Instant;
 
 use kubi_robot::hardware::StereoCamera;
-use kubi_robot::sim::{Sim, SimCamera, SimCameraConfig};
+use kubi_robot::sim::{Sim, SimCamera, SimCameraConfig, SimRobot, SimSetup};
 
 fn median_ms(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(f64::total_cmp);
@@ -64,7 +64,7 @@ fn main() {
 fn loop_jitter(w: u32, h: u32) {
     use kubi_link::{Delivery, Link, LinkConfig};
     use kubi_protocol::messages::RobotState;
-    use kubi_robot::agent::{self, AgentConfig, TimeMode};
+    use kubi_robot::agent::{AgentConfig, TimeMode};
     use std::time::Duration;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -72,7 +72,6 @@ fn loop_jitter(w: u32, h: u32) {
         .build()
         .unwrap();
     rt.block_on(async {
-        let sim = Sim::load(kubi_protocol::time::now_ns()).unwrap();
         let robot = Link::loopback().await.unwrap();
         let client = Link::open(&LinkConfig::loopback_connect(&robot.locators().await))
             .await
@@ -86,14 +85,18 @@ fn loop_jitter(w: u32, h: u32) {
             .subscribe::<RobotState>("kubi/sim/state", Delivery::Fifo(8192))
             .await
             .unwrap();
-        let handle = agent::start(cfg, &robot, sim.hardware(SimCameraConfig { width: w, height: h }))
-            .await
-            .unwrap();
+        let setup = SimSetup {
+            agent: cfg,
+            camera: SimCameraConfig { width: w, height: h },
+            start_ns: kubi_protocol::time::now_ns(),
+            apple: None,
+        };
+        let handle = SimRobot::start(&robot, setup).await.unwrap();
         tokio::time::sleep(Duration::from_secs(1)).await;
         states.drain();
         tokio::time::sleep(Duration::from_secs(10)).await;
         let got = states.drain();
-        let frames = handle.stats.frames_published.load(std::sync::atomic::Ordering::Relaxed);
+        let frames = handle.stats().frames_published.load(std::sync::atomic::Ordering::Relaxed);
         handle.stop().unwrap();
         let period = |f: &dyn Fn(&kubi_link::Received<RobotState>) -> u64| {
             median_ms(got.windows(2).map(|p| (f(&p[1]) as f64 - f(&p[0]) as f64) / 1e6).collect())

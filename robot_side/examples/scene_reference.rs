@@ -8,8 +8,8 @@
 //! cargo run -p kubi-robot --example scene_reference > /tmp/scene_reference.json
 //! ```
 
-use kubi_robot::kinematics::{IkError, forward, ik_nearest};
-use kubi_robot::scene::{self, Eye};
+use kubi_robot_model::kinematics::{IkError, forward, ik_nearest};
+use kubi_robot_model::scene::{self, Eye};
 use nalgebra::{Isometry3, Point2, Vector3};
 use serde_json::{Value, json};
 

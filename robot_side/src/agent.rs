@@ -36,8 +36,8 @@ use nalgebra::Isometry3;
 
 use crate::executor::{ChunkExecutor, ExecutorConfig, StepAction};
 use crate::hardware::{Arm, Clock, Gripper, HwError, Neck, StereoCamera, StereoImage};
-use crate::kinematics::IkError;
 use crate::safety::{Command, Safety, SafetyConfig, Setpoints};
+use kubi_robot_model::kinematics::IkError;
 
 /// Errors starting or running the agent.
 #[derive(Debug, thiserror::Error)]
@@ -50,6 +50,16 @@ pub enum AgentError {
     Name(#[from] kubi_protocol::keys::NameError),
     #[error("{0}")]
     Config(String),
+    #[error("JPEG quality: {0}")]
+    Jpeg(#[source] kubi_protocol::jpeg::JpegError),
+    #[error("policy mode needs a tokio runtime: {0}")]
+    NoRuntime(#[source] tokio::runtime::TryCurrentError),
+    #[error("spawning the {thread} thread: {source}")]
+    Spawn {
+        thread: &'static str,
+        #[source]
+        source: std::io::Error,
+    },
 }
 
 /// How time passes for the loop.
@@ -247,8 +257,7 @@ pub async fn start(cfg: AgentConfig, link: &Link, hw: Hardware) -> Result<AgentH
             cfg.camera_hz, cfg.state_hz
         )));
     }
-    let codec = JpegCodec::new(cfg.jpeg_quality)
-        .map_err(|e| AgentError::Config(format!("jpeg quality: {e}")))?;
+    let codec = JpegCodec::new(cfg.jpeg_quality).map_err(AgentError::Jpeg)?;
     let inputs = Inputs {
         // Commands: a short FIFO (the newest matter; a backlog is stale).
         teleop: link.subscribe(&keys.command(), Delivery::Fifo(64)).await?,
@@ -281,8 +290,7 @@ pub async fn start(cfg: AgentConfig, link: &Link, hw: Hardware) -> Result<AgentH
     let mut policy_thread = None;
     if let Some(p) = &cfg.policy {
         let key = PolicyKeys::new(&p.name)?.query();
-        let rt = tokio::runtime::Handle::try_current()
-            .map_err(|e| AgentError::Config(format!("policy mode needs a tokio runtime: {e}")))?;
+        let rt = tokio::runtime::Handle::try_current().map_err(AgentError::NoRuntime)?;
         let (link, latest, stop, stats) =
             (link.clone(), latest.clone(), stop.clone(), stats.clone());
         let timeout = p.query_timeout;
@@ -295,7 +303,10 @@ pub async fn start(cfg: AgentConfig, link: &Link, hw: Hardware) -> Result<AgentH
                     );
                     Ok(())
                 })
-                .map_err(|e| AgentError::Config(format!("spawning the policy thread: {e}")))?,
+                .map_err(|source| AgentError::Spawn {
+                    thread: "policy",
+                    source,
+                })?,
         );
     }
     let cam_latest = cfg.policy.is_some().then(|| (latest.clone(), notify_tx));
@@ -309,7 +320,10 @@ pub async fn start(cfg: AgentConfig, link: &Link, hw: Hardware) -> Result<AgentH
                 camera, codec, frame_pub, trigger_rx, done_tx, cam_stop, cam_stats, cam_latest,
             )
         })
-        .map_err(|e| AgentError::Config(format!("spawning the camera thread: {e}")))?;
+        .map_err(|source| AgentError::Spawn {
+            thread: "camera",
+            source,
+        })?;
 
     let ctl_stop = stop.clone();
     let ctl_stats = stats.clone();
@@ -337,7 +351,10 @@ pub async fn start(cfg: AgentConfig, link: &Link, hw: Hardware) -> Result<AgentH
             ctl.stop.store(true, Ordering::SeqCst);
             r
         })
-        .map_err(|e| AgentError::Config(format!("spawning the control thread: {e}")))?;
+        .map_err(|source| AgentError::Spawn {
+            thread: "control",
+            source,
+        })?;
 
     let mut threads = vec![control_thread, camera_thread];
     threads.extend(policy_thread);
@@ -677,6 +694,11 @@ fn policy_loop(
     stop: Arc<AtomicBool>,
     stats: Arc<AgentStats>,
 ) {
+    // Failures are warned about at most once per `WARN_EVERY`, with the count since the last
+    // warning, so a dead server does not flood the log at 30 Hz (the counters have every one).
+    const WARN_EVERY: Duration = Duration::from_secs(5);
+    let mut last_warn: Option<std::time::Instant> = None;
+    let mut unwarned = 0u64;
     while !stop.load(Ordering::Relaxed) {
         if notify.recv_timeout(Duration::from_millis(50)).is_err() {
             continue;
@@ -703,7 +725,17 @@ fn policy_loop(
             }
             Err(e) => {
                 stats.policy_errors.fetch_add(1, Ordering::Relaxed);
-                tracing::debug!(error = %e, "policy query failed");
+                unwarned += 1;
+                if last_warn.is_none_or(|t| t.elapsed() >= WARN_EVERY) {
+                    tracing::warn!(
+                        error = %e,
+                        failures = unwarned,
+                        policy = %key,
+                        "policy query failed (no reply within the watchdog: the robot holds)"
+                    );
+                    last_warn = Some(std::time::Instant::now());
+                    unwarned = 0;
+                }
                 if let Ok(mut last) = stats.policy_last_error.lock() {
                     *last = e.to_string();
                 }

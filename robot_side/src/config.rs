@@ -17,11 +17,23 @@
 //! mode = "peer"            # or "client" (through a router)
 //! listen = ["tcp/127.0.0.1:7447"]
 //! connect = []
+//!
+//! # The robot's body (kubi_robot_model::RobotModel); these are the sim desk's numbers, the
+//! # default. The simulator refuses any other (its MJCF is built from them).
+//! [model.arm]
+//! base_position = [0.25, -0.51, 0.97]   # m, world: the UR5's DH frame 0
+//! base_yaw = 3.141592653589793          # rad about world z
+//! tool_length = 0.145                   # m, flange → tool centre point
+//! [model.head]
+//! neck_pivot = [0.0, 0.0, 1.27]         # m, world: where the yaw and pitch axes meet
+//! camera_offset = [0.06, 0.0, 0.08]     # m, head frame: the stereo camera's midpoint
+//! stereo_baseline_m = 0.063
 //! ```
 
 use std::path::Path;
 
 use kubi_link::{LinkConfig, SessionMode};
+use kubi_robot_model::RobotModel;
 use serde::Deserialize;
 
 use crate::agent::{AgentConfig, TimeMode};
@@ -36,8 +48,14 @@ pub enum ConfigError {
         #[source]
         source: std::io::Error,
     },
-    #[error("parsing {path}: {detail}")]
-    Parse { path: String, detail: String },
+    #[error("parsing {path}: {source}")]
+    Parse {
+        path: String,
+        #[source]
+        source: toml::de::Error,
+    },
+    #[error("robot: {0}")]
+    Name(#[source] kubi_protocol::keys::NameError),
     #[error("{0}")]
     Invalid(String),
 }
@@ -58,6 +76,8 @@ pub struct RobotConfig {
     pub neck_max_speed: f64,
     pub min_tool_z_above_desk: f64,
     pub link: LinkSection,
+    /// The robot's body: arm mount, head geometry (default: the sim desk's).
+    pub model: RobotModel,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -100,6 +120,7 @@ impl Default for RobotConfig {
             neck_max_speed: 3.0,
             min_tool_z_above_desk: 0.01,
             link: LinkSection::default(),
+            model: RobotModel::desk(),
         }
     }
 }
@@ -111,9 +132,9 @@ impl RobotConfig {
             source,
         })?;
         Self::from_toml(&text).map_err(|e| match e {
-            ConfigError::Parse { detail, .. } => ConfigError::Parse {
+            ConfigError::Parse { source, .. } => ConfigError::Parse {
                 path: path.display().to_string(),
-                detail,
+                source,
             },
             other => other,
         })
@@ -122,15 +143,14 @@ impl RobotConfig {
     pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
         let cfg: RobotConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
             path: "<string>".to_owned(),
-            detail: e.to_string(),
+            source: e,
         })?;
         cfg.check()?;
         Ok(cfg)
     }
 
     fn check(&self) -> Result<(), ConfigError> {
-        kubi_protocol::keys::validate_name(&self.robot)
-            .map_err(|e| ConfigError::Invalid(format!("robot: {e}")))?;
+        kubi_protocol::keys::validate_name(&self.robot).map_err(ConfigError::Name)?;
         let positive = |name: &str, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())
@@ -144,11 +164,11 @@ impl RobotConfig {
         positive("camera_hz", self.camera_hz)?;
         positive("max_joint_speed", self.max_joint_speed)?;
         positive("neck_max_speed", self.neck_max_speed)?;
-        if self.max_joint_speed > crate::kinematics::UR5_MAX_JOINT_SPEED {
+        if self.max_joint_speed > kubi_robot_model::kinematics::UR5_MAX_JOINT_SPEED {
             return Err(ConfigError::Invalid(format!(
                 "max_joint_speed {} exceeds the UR5's {} rad/s",
                 self.max_joint_speed,
-                crate::kinematics::UR5_MAX_JOINT_SPEED
+                kubi_robot_model::kinematics::UR5_MAX_JOINT_SPEED
             )));
         }
         if self.camera_hz > self.state_hz {
@@ -235,7 +255,7 @@ mod tests {
     fn bad_values_are_clear_errors() {
         assert!(matches!(
             RobotConfig::from_toml("robot = \"A/B\""),
-            Err(ConfigError::Invalid(_))
+            Err(ConfigError::Name(_))
         ));
         assert!(matches!(
             RobotConfig::from_toml("state_hz = -1.0"),

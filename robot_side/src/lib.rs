@@ -6,11 +6,12 @@
 //!
 //! Must not: render the operator's view, or load ONNX models.
 //!
+//! The robot's body as data (UR5 kinematics, head geometry, the desk scene) is the crate
+//! `kubi-robot-model` (`robot_side/model/`), shared with the operator side.
+//!
 //! Layout: [`hardware`] (the traits), [`safety`] (the only path from a command to the hardware),
 //! [`agent`] (the control loop and camera thread on the link, and the policy client),
-//! [`executor`] (policy replies → commands: temporal ensemble, IK), [`kinematics`] (UR5 forward and
-//! closed-form inverse kinematics), [`scene`] (the desk scene as data: dimensions, mounts, rest
-//! pose, home, the 44 evaluation positions), [`sim`] (the MuJoCo backend, feature `sim`, on by
+//! [`executor`] (policy replies → commands: temporal ensemble, IK), [`sim`] (the MuJoCo backend, feature `sim`, on by
 //! default).
 //! Real drivers (UR RTDE, Dynamixel neck, UVC stereo) are **not built yet**; the traits are
 //! shaped for them.
@@ -19,8 +20,6 @@ pub mod agent;
 pub mod config;
 pub mod executor;
 pub mod hardware;
-pub mod kinematics;
 pub mod safety;
-pub mod scene;
 #[cfg(feature = "sim")]
 pub mod sim;

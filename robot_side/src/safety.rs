@@ -23,7 +23,7 @@ use kubi_protocol::geometry::{NECK_PITCH_MAX, NECK_PITCH_MIN, NECK_YAW_LIMIT};
 use kubi_protocol::messages::{EStop, EStopAction, Mode, NeckPose, SafetyCounters, faults};
 use nalgebra::Vector3;
 
-pub use crate::kinematics::JointLimits;
+pub use kubi_robot_model::kinematics::JointLimits;
 
 /// Configuration of the safety layer.
 #[derive(Debug, Clone, Copy, PartialEq)]

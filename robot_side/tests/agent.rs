@@ -8,33 +8,34 @@ use kubi_protocol::jpeg::JpegCodec;
 use kubi_protocol::keys::RobotKeys;
 use kubi_protocol::messages::*;
 use kubi_protocol::{Header, Message};
-use kubi_robot::agent::{self, AgentConfig, AgentHandle, TimeMode};
-use kubi_robot::sim::{Sim, SimCameraConfig};
+use kubi_robot::agent::{AgentConfig, TimeMode};
+use kubi_robot::sim::{SimCameraConfig, SimRobot, SimSetup};
 
 const WAIT: Duration = Duration::from_secs(20);
 
 struct Rig {
-    sim: Sim,
-    agent: Option<AgentHandle>,
+    robot: SimRobot,
     client: Link,
     _robot_link: Link,
     keys: RobotKeys,
 }
 
 async fn rig(cfg: AgentConfig, cam: SimCameraConfig) -> Rig {
-    let sim = Sim::load(1_000_000_000).unwrap();
     let robot_link = Link::loopback().await.unwrap();
     let client = Link::open(&LinkConfig::loopback_connect(&robot_link.locators().await))
         .await
         .unwrap();
     assert!(client.wait_for_peers(1, WAIT).await);
     let keys = RobotKeys::new(&cfg.robot).unwrap();
-    let agent = agent::start(cfg, &robot_link, sim.hardware(cam))
-        .await
-        .unwrap();
+    let setup = SimSetup {
+        agent: cfg,
+        camera: cam,
+        start_ns: 1_000_000_000,
+        apple: None,
+    };
+    let robot = SimRobot::start(&robot_link, setup).await.unwrap();
     Rig {
-        sim,
-        agent: Some(agent),
+        robot,
         client,
         _robot_link: robot_link,
         keys,
@@ -43,7 +44,7 @@ async fn rig(cfg: AgentConfig, cam: SimCameraConfig) -> Rig {
 
 /// Where the left eye's optical axis meets the desk (at apple-centre height).
 fn view_centre_on_desk(neck: NeckPose) -> nalgebra::Vector3<f64> {
-    use kubi_robot::scene::{APPLE_RADIUS, DESK_TOP_Z, Eye, camera_pose};
+    use kubi_robot_model::scene::{APPLE_RADIUS, DESK_TOP_Z, Eye, camera_pose};
     let cam = camera_pose(&neck, Eye::Left);
     let origin = cam.translation.vector;
     let axis = cam.rotation * nalgebra::Vector3::z();
@@ -84,8 +85,8 @@ async fn a_client_turns_the_neck_and_sees_the_view_turn() {
     };
     let rig = rig(cfg, cam).await;
     // Put the apple in the middle of the view at the rest pose.
-    let centre = view_centre_on_desk(kubi_robot::scene::NECK_REST);
-    rig.sim.world().set_apple(centre);
+    let centre = view_centre_on_desk(kubi_robot_model::scene::NECK_REST);
+    rig.robot.sim().world().set_apple(centre);
     let frames = rig
         .client
         .subscribe::<StereoFrame>(&rig.keys.stereo(), Delivery::Latest)
@@ -145,7 +146,7 @@ async fn a_client_turns_the_neck_and_sees_the_view_turn() {
         u1 - u0
     );
     assert!((v1 - v0).abs() < 0.25 * expected, "v moved {v0} → {v1}");
-    rig.agent.unwrap().stop().unwrap();
+    rig.robot.stop().unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -208,7 +209,7 @@ async fn paced_rates_state_125_hz_frames_30_hz() {
     // Consecutive steps, nothing lost on loopback.
     assert!(s.windows(2).all(|w| w[1].msg.step == w[0].msg.step + 1));
     assert_eq!(states.stats().missed(), 0);
-    rig.agent.unwrap().stop().unwrap();
+    rig.robot.stop().unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -383,5 +384,5 @@ async fn watchdog_estop_and_bad_commands_keep_the_robot_still() {
     while next(&states).await.msg.faults & faults::ESTOP_LATCHED != 0 {
         assert!(Instant::now() < deadline);
     }
-    rig.agent.unwrap().stop().unwrap();
+    rig.robot.stop().unwrap();
 }

@@ -7,18 +7,16 @@ use std::time::{Duration, Instant};
 use kubi_link::{Delivery, Link, LinkConfig};
 use kubi_protocol::keys::RobotKeys;
 use kubi_protocol::messages::*;
-use kubi_robot::agent::{self, AgentConfig, TimeMode};
+use kubi_robot::agent::{AgentConfig, TimeMode};
 use kubi_robot::safety::SafetyConfig;
-use kubi_robot::scene::{self, GRID};
-use kubi_robot::sim::{Sim, SimCameraConfig};
+use kubi_robot::sim::{SimCameraConfig, SimRobot, SimSetup};
+use kubi_robot_model::scene::{self, GRID};
 use nalgebra::{Isometry3, Translation3, Vector3};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn scripted_grasp_lifts_the_apple() {
-    let sim = Sim::load(0).unwrap();
     let cell = GRID[20];
     let apple0 = cell.apple_centre();
-    sim.world().set_apple(apple0);
     let robot_link = Link::loopback().await.unwrap();
     let client = Link::open(&LinkConfig::loopback_connect(&robot_link.locators().await))
         .await
@@ -37,16 +35,17 @@ async fn scripted_grasp_lifts_the_apple() {
         ..AgentConfig::default()
     };
     let keys = RobotKeys::new(&cfg.robot).unwrap();
-    let agent = agent::start(
-        cfg,
-        &robot_link,
-        sim.hardware(SimCameraConfig {
+    let setup = SimSetup {
+        agent: cfg,
+        camera: SimCameraConfig {
             width: 64,
             height: 36,
-        }),
-    )
-    .await
-    .unwrap();
+        },
+        start_ns: 0,
+        apple: Some(apple0),
+    };
+    let agent = SimRobot::start(&robot_link, setup).await.unwrap();
+    let sim = agent.sim().clone();
     let states = client
         .subscribe::<RobotState>(&keys.state(), Delivery::Latest)
         .await

@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 
 use kubi_link::{Delivery, Link, LinkConfig};
 use kubi_protocol::messages::{Mode, Observation, PolicyOutput, PolicyTimings, RobotState};
-use kubi_robot::agent::{self, AgentConfig, PolicyClient, TimeMode};
-use kubi_robot::sim::{Sim, SimCameraConfig};
+use kubi_robot::agent::{AgentConfig, PolicyClient, TimeMode};
+use kubi_robot::sim::{SimCameraConfig, SimRobot, SimSetup};
 
 const WAIT: Duration = Duration::from_secs(30);
 
@@ -53,7 +53,6 @@ async fn a_reachable_arm_chunk_moves_the_tool_there() {
         }
     });
 
-    let sim = Sim::load(1_000_000_000).unwrap();
     let cfg = AgentConfig {
         time: TimeMode::Paced,
         policy: Some(PolicyClient {
@@ -66,16 +65,16 @@ async fn a_reachable_arm_chunk_moves_the_tool_there() {
         .subscribe::<RobotState>("kubi/sim/state", Delivery::Latest)
         .await
         .unwrap();
-    let agent = agent::start(
-        cfg,
-        &robot_link,
-        sim.hardware(SimCameraConfig {
+    let setup = SimSetup {
+        agent: cfg,
+        camera: SimCameraConfig {
             width: 160,
             height: 120,
-        }),
-    )
-    .await
-    .unwrap();
+        },
+        start_ns: 1_000_000_000,
+        apple: None,
+    };
+    let agent = SimRobot::start(&robot_link, setup).await.unwrap();
     let first = tokio::time::timeout(WAIT, states.recv())
         .await
         .unwrap()
@@ -86,7 +85,7 @@ async fn a_reachable_arm_chunk_moves_the_tool_there() {
         assert!(
             Instant::now() < deadline,
             "never reached: {:?}",
-            agent.stats
+            agent.stats()
         );
         let s = tokio::time::timeout(WAIT, states.recv())
             .await
@@ -114,7 +113,7 @@ async fn a_reachable_arm_chunk_moves_the_tool_there() {
         (c.non_finite, c.joint_limit, c.workspace, c.estop_refused),
         (0, 0, 0, 0)
     );
-    assert_eq!(agent.stats.policy_ik_failures.load(Ordering::Relaxed), 0);
+    assert_eq!(agent.stats().policy_ik_failures.load(Ordering::Relaxed), 0);
     done.store(true, Ordering::Relaxed);
     agent.stop().unwrap();
     task.await.unwrap();

@@ -1,8 +1,8 @@
 //! The MuJoCo scene against the Rust kinematics, and lockstep determinism.
 #![allow(clippy::unwrap_used)]
 
-use kubi_robot::scene;
 use kubi_robot::sim::Sim;
+use kubi_robot_model::scene;
 
 /// Deterministic pseudo-random joint sets (SplitMix64).
 fn joint_sets(n: usize) -> Vec<[f64; 6]> {

@@ -47,7 +47,7 @@ import numpy as np
 from . import data as data_mod
 
 #: UR5 (CB-series) DH table, as published by Universal Robots: (d, a, alpha) per joint.
-#: The same numbers as ``robot_side/src/kinematics.rs`` (``UR5_DH``).
+#: The same numbers as ``robot_side/model/src/kinematics.rs`` (``UR5_DH``).
 UR5_DH = [
     (0.089159, 0.0, math.pi / 2),
     (0.0, -0.425, 0.0),

@@ -11,7 +11,7 @@ use super::camera::{SimCamera, SimCameraConfig};
 use crate::agent::Hardware;
 use crate::hardware::StereoCamera;
 use crate::hardware::{Arm, ArmReading, Clock, Gripper, HwError, Neck};
-use crate::kinematics::{JointLimits, Ur5};
+use kubi_robot_model::kinematics::{JointLimits, Ur5};
 
 /// Names the code looks up in the MJCF. The scene file must define all of them.
 pub mod names {
@@ -53,12 +53,16 @@ pub mod names {
 /// Errors of the simulation backend.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
-    #[error("loading the MJCF scene {path}: {detail}")]
-    Load { path: String, detail: String },
+    #[error("loading the MJCF scene {path}: {source}")]
+    Load {
+        path: String,
+        #[source]
+        source: mujoco_rs::error::MjModelError,
+    },
+    #[error("resetting to the scene's home keyframe: {0}")]
+    Keyframe(#[source] mujoco_rs::error::MjDataError),
     #[error("the scene has no {kind} named {name:?}")]
     Missing { kind: &'static str, name: String },
-    #[error("{0}")]
-    Other(String),
 }
 
 #[derive(Debug, Clone)]
@@ -297,7 +301,7 @@ impl Sim {
     pub fn from_file(path: &Path, start_ns: u64) -> Result<Sim, SimError> {
         let model = MjModel::from_xml(path).map_err(|e| SimError::Load {
             path: path.display().to_string(),
-            detail: e.to_string(),
+            source: e,
         })?;
         Self::from_model(model, start_ns)
     }
@@ -305,7 +309,7 @@ impl Sim {
     pub fn from_xml_string(xml: &str, start_ns: u64) -> Result<Sim, SimError> {
         let model = MjModel::from_xml_string(xml).map_err(|e| SimError::Load {
             path: "<built-in kubi_desk.xml>".to_owned(),
-            detail: e.to_string(),
+            source: e,
         })?;
         Self::from_model(model, start_ns)
     }
@@ -316,8 +320,7 @@ impl Sim {
         let mut data = MjData::new(model.clone());
         // Start from the "home" keyframe when the scene has one.
         if model.ffi().nkey > 0 {
-            data.reset_keyframe(0)
-                .map_err(|e| SimError::Other(format!("keyframe: {e}")))?;
+            data.reset_keyframe(0).map_err(SimError::Keyframe)?;
         }
         data.forward();
         Ok(Sim {
@@ -352,6 +355,12 @@ impl Sim {
     }
     pub fn clock(&self) -> SimClock {
         SimClock(self.clone())
+    }
+
+    /// The task's success test (apple on the plate) on the ground truth now.
+    pub fn plate_check(&self) -> kubi_robot_model::scene::PlateCheck {
+        let world = self.world();
+        kubi_robot_model::scene::plate_check(&world.apple_position(), &world.plate_position())
     }
 
     /// The UR5 model of this scene (see [`SimWorld::arm_model`]).

@@ -1,11 +1,12 @@
 //! `kubi collect`: scripted demonstrations on the simulated robot, recorded to MCAP.
 //!
 //! One process, loopback Zenoh (tcp/127.0.0.1, scouting off): the recorder's session listens,
-//! the robot's and the operator's sessions connect to it. Per episode: a fresh MuJoCo robot with
-//! the apple at the episode's position, the scripted expert through the operator app (head
-//! tracker, eye tracker and leader arm → HMD view, neck command, gaze, arm command: the same data
-//! path as a person), the in-process recorder writing one file; the outcome is the sim's
-//! ground truth (`scene::plate_check`).
+//! the robot's and the operator's sessions connect to it. Per episode: a fresh simulated robot
+//! ([`SimRobot`]) with the apple at the episode's position, the scripted expert through the
+//! operator app (head tracker, eye tracker and leader arm → HMD view, neck command, gaze, arm
+//! command: the same data path as a person), the in-process recorder writing one file; the
+//! outcome is the sim's ground truth (`scene::plate_check`). It runs in real time (the operator
+//! app is a real-time loop), not lockstep.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -14,17 +15,21 @@ use anyhow::{Context, Result, bail};
 use kubi_link::{Link, LinkConfig};
 use kubi_operator::expert::{ExpertConfig, NeckMode};
 use kubi_operator::projection::{EyeDisplay, ViewMode};
-use kubi_operator::record::{Recorder, RecorderConfig, RecorderEvent};
 use kubi_operator::session::{SessionConfig, run_scripted};
 use kubi_protocol::messages::{EpisodeInfo, OperatorMode, Outcome};
 use kubi_protocol::rand::SplitMix64;
-use kubi_protocol::time::now_ns;
-use kubi_robot::scene;
+use kubi_record::EpisodeSummary;
+use kubi_record::{Recorder, RecorderConfig, RecorderEvent};
+use kubi_robot::config::RobotConfig;
+use kubi_robot::sim::{SimRobot, SimSetup};
+use kubi_robot_model::RobotModel;
+use kubi_robot_model::scene;
+use kubi_robot_model::scene::PlateCheck;
 
 /// The task name written into every episode.
 pub const TASK: &str = "pick-apple-to-plate";
 
-#[derive(Debug, clap::Args)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct CollectArgs {
     /// Number of episodes to record.
     #[arg(long, default_value_t = 10)]
@@ -110,7 +115,46 @@ pub fn positions(
     Ok(out)
 }
 
-pub async fn run(a: CollectArgs) -> Result<()> {
+/// One recorded episode.
+#[derive(Debug, Clone)]
+pub struct EpisodeRecord {
+    /// Index in the run (0-based).
+    pub index: usize,
+    /// Grid position and the apple's start (world, its centre).
+    pub grid: usize,
+    pub apple: [f64; 3],
+    pub outcome: Outcome,
+    pub check: PlateCheck,
+    /// How long the scripted session ran, s (0 if it failed to run).
+    pub seconds: f64,
+    pub frames_published: u64,
+    /// Why the scripted session failed, when it did (the episode is then a failure).
+    pub session_error: Option<String>,
+    /// The file the recorder closed.
+    pub file: EpisodeSummary,
+}
+
+/// What a collection did.
+#[derive(Debug, Clone)]
+pub struct CollectReport {
+    pub episodes: Vec<EpisodeRecord>,
+    pub seconds: f64,
+    pub messages_written: u64,
+    pub messages_dropped: u64,
+    pub malformed: u64,
+}
+
+impl CollectReport {
+    pub fn successes(&self) -> usize {
+        self.episodes
+            .iter()
+            .filter(|e| e.outcome == Outcome::Success)
+            .count()
+    }
+}
+
+/// Check the arguments and plan the episodes' positions (what `run` will record).
+pub fn plan(a: &CollectArgs) -> Result<Vec<(usize, [f64; 3])>> {
     if a.width < 224 || a.height < 224 {
         bail!(
             "--width/--height must both be at least 224 (the models' crop); got {}×{}",
@@ -121,22 +165,20 @@ pub async fn run(a: CollectArgs) -> Result<()> {
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    let plan = positions(a.episodes, &a.positions, a.seed, a.jitter)?;
+    positions(a.episodes, &a.positions, a.seed, a.jitter)
+}
+
+/// Record `a.episodes` episodes; `on_episode` sees each as its file closes.
+pub async fn run(
+    a: &CollectArgs,
+    on_episode: &mut (dyn FnMut(&EpisodeRecord) + Send),
+) -> Result<CollectReport> {
+    let plan = plan(a)?;
     let mode = if a.no_neck {
         OperatorMode::NoNeck
     } else {
         OperatorMode::Neck
     };
-    println!(
-        "kubi collect: {} episodes of {TASK} on the simulated robot, scripted expert through the \
-         operator app, neck {}, camera {}×{} per eye, into {}",
-        a.episodes,
-        if a.no_neck { "fixed" } else { "active" },
-        a.width,
-        a.height,
-        a.out.display()
-    );
-
     let rec_link = Link::loopback()
         .await
         .context("opening the recorder's session")?;
@@ -163,26 +205,16 @@ pub async fn run(a: CollectArgs) -> Result<()> {
     }
 
     let t_all = Instant::now();
-    let mut outcomes: Vec<Outcome> = Vec::new();
+    let config = RobotConfig {
+        robot: a.robot.clone(),
+        width: a.width,
+        height: a.height,
+        ..Default::default()
+    };
+    let mut episodes = Vec::with_capacity(plan.len());
     for (k, &(grid, apple)) in plan.iter().enumerate() {
-        let sim = kubi_robot::sim::Sim::load(now_ns())?;
-        let apple0 = scene::apple_centre(apple[0], apple[1]);
-        sim.world().set_apple(apple0);
-        let robot_cfg = kubi_robot::config::RobotConfig {
-            robot: a.robot.clone(),
-            width: a.width,
-            height: a.height,
-            ..Default::default()
-        };
-        let agent = kubi_robot::agent::start(
-            robot_cfg.agent(scene::DESK_TOP_Z, scene::task_limits()?),
-            &robot_link,
-            sim.hardware(kubi_robot::sim::SimCameraConfig {
-                width: a.width,
-                height: a.height,
-            }),
-        )
-        .await?;
+        let setup = SimSetup::desk(&config)?.with_apple(scene::apple_centre(apple[0], apple[1]));
+        let robot = SimRobot::start(&robot_link, setup).await?;
         recorder.start_episode(EpisodeInfo {
             task: TASK.to_owned(),
             apple_position: Some(apple),
@@ -192,7 +224,7 @@ pub async fn run(a: CollectArgs) -> Result<()> {
                 a.seed, k
             ),
         })?;
-        let truth = sim.clone();
+        let truth = robot.sim().clone();
         let session = SessionConfig {
             robot: a.robot.clone(),
             expert: ExpertConfig {
@@ -204,7 +236,7 @@ pub async fn run(a: CollectArgs) -> Result<()> {
                 seed: a.seed.wrapping_mul(1000).wrapping_add(k as u64 + 1),
                 ..Default::default()
             },
-            ur5: sim.arm_model(),
+            model: RobotModel::desk(),
             display: EyeDisplay::vive_pro_eye_sized(a.hmd_width, a.hmd_height),
             view: ViewMode::Decoupled,
             display_hz: a.hz,
@@ -219,69 +251,50 @@ pub async fn run(a: CollectArgs) -> Result<()> {
             &mut |_, _| {},
         )
         .await;
-        let check = {
-            let world = sim.world();
-            scene::plate_check(&world.apple_position(), &world.plate_position())
-        };
-        let frames = agent
-            .stats
+        let check = robot.plate_check();
+        let frames_published = robot
+            .stats()
             .frames_published
             .load(std::sync::atomic::Ordering::Relaxed);
-        agent.stop()?;
+        robot.stop()?;
         let outcome = match &report {
             Ok(r) if r.finished && check.on_plate => Outcome::Success,
             _ => Outcome::Failure,
         };
         recorder.stop_episode(outcome)?;
-        let summary = wait_finished(&events, Duration::from_secs(10))
+        let file = wait_finished(&events, Duration::from_secs(10))
             .with_context(|| format!("episode {k}: the recorder did not close its file"))?;
-        if let Err(e) = &report {
-            eprintln!("episode {k}: the scripted session failed: {e:#}");
-        }
-        let seconds = report.as_ref().map_or(0.0, |r| r.duration_s);
-        println!(
-            "episode {k}: grid {grid:2} apple ({:.3}, {:.3}) → {} ({:.3} m from the plate's centre), \
-             {seconds:.1} s, {frames} frames, {} messages, {:.1} MB → {}",
-            apple[0],
-            apple[1],
-            outcome.name(),
-            check.offset_m,
-            summary.total_messages(),
-            summary.file_bytes as f64 / 1e6,
-            summary.path.display()
-        );
-        outcomes.push(outcome);
+        let record = EpisodeRecord {
+            index: k,
+            grid,
+            apple,
+            outcome,
+            check,
+            seconds: report.as_ref().map_or(0.0, |r| r.duration_s),
+            frames_published,
+            session_error: report.as_ref().err().map(|e| format!("{e:#}")),
+            file,
+        };
+        on_episode(&record);
+        episodes.push(record);
     }
-    let report = recorder.finish().context("closing the recorder")?;
-    let ok = outcomes.iter().filter(|&&o| o == Outcome::Success).count();
-    println!(
-        "collected {} episodes ({ok} success, {} failure) in {:.1} s; recorder: {} messages written, \
-         {} dropped, {} malformed",
-        outcomes.len(),
-        outcomes.len() - ok,
-        t_all.elapsed().as_secs_f64(),
-        report.total_written(),
-        report.total_dropped(),
-        report.topics.iter().map(|t| t.malformed).sum::<u64>(),
-    );
-    if report.total_dropped() > 0 {
-        eprintln!(
-            "warning: the recorder dropped {} messages (the machine could not keep up); \
-             `kubi dataset info {}` shows where",
-            report.total_dropped(),
-            a.out.display()
-        );
-    }
+    let rec = recorder.finish().context("closing the recorder")?;
     operator_link.close().await?;
     robot_link.close().await?;
     rec_link.close().await?;
-    Ok(())
+    Ok(CollectReport {
+        episodes,
+        seconds: t_all.elapsed().as_secs_f64(),
+        messages_written: rec.total_written(),
+        messages_dropped: rec.total_dropped(),
+        malformed: rec.topics.iter().map(|t| t.malformed).sum::<u64>(),
+    })
 }
 
 fn wait_finished(
     events: &flume::Receiver<RecorderEvent>,
     timeout: Duration,
-) -> Result<kubi_operator::record::EpisodeSummary> {
+) -> Result<EpisodeSummary> {
     let deadline = Instant::now() + timeout;
     loop {
         let left = deadline.saturating_duration_since(Instant::now());

@@ -18,12 +18,14 @@
 //! Must not: send anything to hardware (every target goes through `Safety::command`), load
 //! models, or keep time of its own.
 
-use kubi_protocol::ensemble::TemporalEnsemble;
+pub mod ensemble;
+
+use ensemble::TemporalEnsemble;
 use kubi_protocol::messages::{NeckPose, PolicyOutput};
 use kubi_protocol::rotation::Pose10;
 use nalgebra::Isometry3;
 
-use crate::kinematics::IkError;
+use kubi_robot_model::kinematics::IkError;
 
 /// Joints for a world tool pose, nearest `current` (the robot's IK, e.g. `Ur5::ik_world`).
 pub type IkFn<'a> = &'a dyn Fn(&Isometry3<f64>, &[f64; 6]) -> Result<[f64; 6], IkError>;
@@ -42,8 +44,8 @@ pub struct ExecutorConfig {
 impl Default for ExecutorConfig {
     fn default() -> Self {
         ExecutorConfig {
-            k: kubi_protocol::ensemble::PAPER_K,
-            window: kubi_protocol::ensemble::PAPER_WINDOW,
+            k: ensemble::PAPER_K,
+            window: ensemble::PAPER_WINDOW,
             stale_ns: 200_000_000,
         }
     }

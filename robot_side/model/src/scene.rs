@@ -11,12 +11,13 @@
 use std::f64::consts::{FRAC_PI_2, PI};
 
 use kubi_protocol::camera::Intrinsics;
-use kubi_protocol::geometry::{CAMERA_HEIGHT, CAMERA_WIDTH, STEREO_BASELINE_M};
+use kubi_protocol::geometry::{CAMERA_HEIGHT, CAMERA_WIDTH};
 use kubi_protocol::messages::NeckPose;
-use kubi_protocol::rotation::neck_camera_rotation;
 use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion, Vector3};
 
 use crate::kinematics::{JointLimits, LimitsError, Ur5};
+pub use crate::model::Eye;
+use crate::model::RobotModel;
 
 /// Height of the desk surface (the green cloth) above the floor.
 pub const DESK_TOP_Z: f64 = 0.72;
@@ -89,16 +90,9 @@ pub const HOME_Q: [f64; 6] = [
     -1.382_056_908_194_759,
 ];
 
-/// The arm with its mount and gripper, limited to the real UR5's ±2π.
+/// The arm with its mount and gripper at the sim desk ([`RobotModel::desk`]).
 pub fn arm() -> Ur5 {
-    Ur5 {
-        base: Isometry3::from_parts(
-            Translation3::from(Vector3::from(ARM_BASE_POSITION)),
-            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), ARM_BASE_YAW),
-        ),
-        tool: Isometry3::translation(0.0, 0.0, TOOL_LENGTH),
-        limits: JointLimits::UR5,
-    }
+    RobotModel::desk().ur5()
 }
 
 /// Speed the task limits allow on every joint (the UR5 itself does π rad/s).
@@ -130,39 +124,11 @@ pub fn home_tcp() -> Isometry3<f64> {
     )
 }
 
-/// Which stereo eye.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Eye {
-    Left,
-    Right,
-}
-
-impl Eye {
-    pub const BOTH: [Eye; 2] = [Eye::Left, Eye::Right];
-
-    /// Offset along the head's y (left is +y).
-    pub fn lateral_offset(self) -> f64 {
-        match self {
-            Eye::Left => STEREO_BASELINE_M / 2.0,
-            Eye::Right => -STEREO_BASELINE_M / 2.0,
-        }
-    }
-}
-
-/// World pose of an eye's optical frame (x right, y down, z forward; OpenCV) at neck pose `neck`.
-/// The neck base frame is aligned with the world.
+/// World pose of an eye's optical frame (x right, y down, z forward; OpenCV) at neck pose `neck`,
+/// for the sim desk's robot ([`RobotModel::desk`]; a real robot uses its own model's
+/// [`RobotModel::camera_pose`]).
 pub fn camera_pose(neck: &NeckPose, eye: Eye) -> Isometry3<f64> {
-    let head = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), neck.yaw)
-        * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), neck.pitch);
-    let offset = Vector3::new(
-        CAMERA_OFFSET[0],
-        CAMERA_OFFSET[1] + eye.lateral_offset(),
-        CAMERA_OFFSET[2],
-    );
-    let position = Vector3::from(NECK_PIVOT) + head * offset;
-    let rotation =
-        UnitQuaternion::from_rotation_matrix(&neck_camera_rotation(neck.yaw, neck.pitch));
-    Isometry3::from_parts(Translation3::from(position), rotation)
+    RobotModel::desk().camera_pose(neck, eye)
 }
 
 /// The camera model of the sim and the paper: ZED Mini intrinsics at 1280×720.
@@ -439,6 +405,7 @@ pub fn view_centre_on_desk(neck: &NeckPose, eye: Eye) -> Option<Vector3<f64>> {
 mod tests {
     use super::*;
     use crate::kinematics::{SingularityMargin, ik_nearest, rotation_distance, singularity};
+    use kubi_protocol::geometry::STEREO_BASELINE_M;
 
     #[test]
     fn grid_is_the_regular_grid_minus_the_cells_under_the_home_gripper() {
@@ -608,7 +575,7 @@ mod tests {
     /// `assets/kubi_desk.xml` is written from these constants; keep the two in step.
     #[test]
     fn the_mjcf_scene_uses_these_numbers() {
-        let xml = include_str!("../assets/kubi_desk.xml");
+        let xml = include_str!("../../assets/kubi_desk.xml");
         let t = 1e-12;
         assert!(close_all(
             &attr(xml, r#"<body name="ur5_base""#, "pos"),
@@ -635,7 +602,7 @@ mod tests {
             let open = format!(r#"<camera name="{cam}""#);
             let expect = [
                 CAMERA_OFFSET[0],
-                CAMERA_OFFSET[1] + eye.lateral_offset(),
+                CAMERA_OFFSET[1] + eye.side() * STEREO_BASELINE_M / 2.0,
                 CAMERA_OFFSET[2],
             ];
             assert!(close_all(&attr(xml, &open, "pos"), &expect, t), "{cam}");

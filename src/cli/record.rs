@@ -1,6 +1,6 @@
 //! The recording subcommands of `kubi`: `record`, `replay`, `episode start|stop` and
 //! `dataset info|repair`. Argument parsing and printing only; the work is
-//! `kubi_operator::record`'s.
+//! `kubi_record`'s.
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -9,21 +9,11 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use kubi_link::{Link, LinkConfig, SessionMode};
-use kubi_operator::record::{
-    self, Recorder, RecorderConfig, RecorderEvent, RecorderReport, ReplayConfig, Topic,
-};
 use kubi_protocol::keys::RobotKeys;
 use kubi_protocol::messages::{EpisodeInfo, OperatorMode, Outcome, RecordControl};
-
-/// The software version written into recordings: this build's version and git commit.
-pub fn software_version() -> String {
-    let hash = env!("KUBI_GIT_HASH");
-    if hash.is_empty() {
-        format!("kubi {}", env!("CARGO_PKG_VERSION"))
-    } else {
-        format!("kubi {} (git {hash})", env!("CARGO_PKG_VERSION"))
-    }
-}
+use kubi_record::{
+    self as record, Recorder, RecorderConfig, RecorderEvent, RecorderReport, ReplayConfig, Topic,
+};
 
 /// Where the Zenoh session listens and what it connects to.
 #[derive(Debug, Clone, Args)]
@@ -275,7 +265,7 @@ async fn run_record(a: RecordArgs) -> Result<()> {
     let mut cfg = RecorderConfig::new(&a.robot, &a.out);
     cfg.queue_bytes = a.queue_mib.max(1) << 20;
     cfg.queue_messages = a.queue_messages.max(1);
-    cfg.software_version = software_version();
+    cfg.software_version = kubi::software_version();
     let recorder = Recorder::start(&link, cfg).await?;
     let events = recorder.events();
     let keys = RobotKeys::new(&a.robot)?;

@@ -1,0 +1,101 @@
+//! `kubi demo`: prints the plan, then what `kubi::demo::run` reports.
+
+use anyhow::{Result, bail};
+use kubi::demo::DemoArgs;
+
+pub async fn run(a: DemoArgs) -> Result<()> {
+    let plan = kubi::demo::plan(&a)?;
+    println!(
+        "kubi demo: simulated robot + scripted expert over loopback Zenoh; apple at grid {} \
+         (row {}, column {}: {} at the rest pose), neck {}, camera {}×{} per eye.",
+        plan.position,
+        plan.cell.row,
+        plan.cell.column,
+        if plan.out_of_view {
+            "OUT of view"
+        } else {
+            "in view"
+        },
+        if a.no_neck { "fixed" } else { "active" },
+        a.width,
+        a.height
+    );
+    let report = kubi::demo::run(&a).await?;
+    let secs = report.session.duration_s;
+    println!(
+        "outcome: {}; started at {:.3}, {:.3}",
+        report.check, report.apple_start[0], report.apple_start[1]
+    );
+    println!(
+        "robot: {} states ({:.1} Hz), {} stereo frames ({:.1} Hz) published",
+        report.states_published,
+        report.states_published as f64 / secs,
+        report.frames_published,
+        report.frames_published as f64 / secs
+    );
+    let r = &report.session.app;
+    println!(
+        "operator: {} frames received ({:.1} Hz; {} superseded by newer, {} missed, {} undecodable), {} shown",
+        r.frames_received,
+        r.frames_received as f64 / secs,
+        r.frames_superseded,
+        r.frames_missed,
+        r.decode_errors,
+        r.frames_shown
+    );
+    println!(
+        "HMD: {} frames at {}×{} per eye on {} ({:.1} Hz; period p50 {:.2} ms, p99 {:.2} ms; render p50 {:.2} ms, p99 {:.2} ms), {} view",
+        r.display_frames,
+        a.hmd_width,
+        a.hmd_height,
+        report.session.gpu,
+        r.display_frames as f64 / secs,
+        r.display_period_ms.0,
+        r.display_period_ms.1,
+        r.render_ms.0,
+        r.render_ms.1,
+        if a.head_locked {
+            "head-locked"
+        } else {
+            "decoupled"
+        }
+    );
+    println!(
+        "commands: {} teleop commands ({:.1} Hz), {} gaze samples, {} head poses in {:.1} s",
+        r.commands,
+        r.commands as f64 / secs,
+        r.gaze,
+        r.heads,
+        secs
+    );
+    println!(
+        "camera-to-photon (exposure stamp → first finished HMD frame showing it): p50 {:.1} ms, p99 {:.1} ms",
+        r.camera_to_photon_ms.0, r.camera_to_photon_ms.1
+    );
+    println!(
+        "head-to-photon (head sample → finished HMD frame drawn with it): p50 {:.2} ms, p99 {:.2} ms \
+         (an HMD's compositor and scan-out would add to both)",
+        r.head_to_photon_ms.0, r.head_to_photon_ms.1
+    );
+    println!(
+        "what the operator saw: {} HMD frames (both eyes side by side, every {} display frames) in {}{}",
+        report.pngs_saved,
+        a.png_every.max(1),
+        a.out.display(),
+        if report.pngs_skipped > 0 {
+            format!(
+                " ({} skipped: the disk was slower than the display)",
+                report.pngs_skipped
+            )
+        } else {
+            String::new()
+        }
+    );
+    if !report.session.finished {
+        bail!("the expert did not finish within {} s", a.timeout);
+    }
+    if !report.check.on_plate {
+        bail!("the apple did not end on the plate");
+    }
+    Ok(())
+}

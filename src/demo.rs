@@ -1,0 +1,204 @@
+//! `kubi demo`, the main job: in one process on loopback Zenoh, the simulated robot (paced,
+//! real time), the operator app rendering the HMD view headless (decoupled projection, 90 Hz)
+//! and the scripted expert teleoperate one pick-and-place with active neck motion, from an apple
+//! that starts out of view. The report has the outcome, rates and latencies; the HMD frames the
+//! operator saw are written as PNGs.
+
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use kubi_link::{Link, LinkConfig};
+use kubi_operator::expert::{ExpertConfig, NeckMode};
+use kubi_operator::projection::{EyeDisplay, ViewMode};
+use kubi_operator::render::HmdFrame;
+use kubi_operator::session::{SessionConfig, SessionReport, run_scripted};
+use kubi_robot::config::RobotConfig;
+use kubi_robot::sim::{SimRobot, SimSetup};
+use kubi_robot_model::RobotModel;
+use kubi_robot_model::scene::{self, GridPosition, PlateCheck};
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct DemoArgs {
+    /// Grid position of the apple (0..44; 0–3 are out of view at the neck's rest pose).
+    #[arg(long, default_value_t = 2)]
+    pub position: usize,
+    /// Keep the neck at rest (the paper's no-neck baseline).
+    #[arg(long)]
+    pub no_neck: bool,
+    /// Per-eye camera size (this 2-core machine renders 320×180 stereo at 30 Hz).
+    #[arg(long, default_value_t = 320)]
+    pub width: u32,
+    #[arg(long, default_value_t = 180)]
+    pub height: u32,
+    /// HMD size per eye, rendered headless with the Vive Pro Eye's field of view. The real
+    /// 1440×1600 is too slow for 90 Hz on lavapipe next to the simulator (docs/benchmarks.md);
+    /// use it where a GPU is present.
+    #[arg(long, default_value_t = 720)]
+    pub hmd_width: u32,
+    #[arg(long, default_value_t = 800)]
+    pub hmd_height: u32,
+    /// Display rate, Hz (the Vive Pro Eye: 90).
+    #[arg(long, default_value_t = 90.0)]
+    pub hz: f64,
+    /// The conventional head-locked view instead of decoupled projection (for comparison).
+    #[arg(long)]
+    pub head_locked: bool,
+    /// Show the live HMD view in a desktop window (needs a display) instead of rendering
+    /// offscreen; no PNGs are written then.
+    #[arg(long)]
+    pub window: bool,
+    /// Save every n-th HMD frame as a PNG.
+    #[arg(long, default_value_t = 30)]
+    pub png_every: u64,
+    /// Folder for the frames the operator saw.
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    /// Give up after this many seconds.
+    #[arg(long, default_value_t = 90.0)]
+    pub timeout: f64,
+}
+
+/// Where the apple starts, known before the run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DemoPlan {
+    pub position: usize,
+    pub cell: GridPosition,
+    /// Out of view of both cameras at the neck's rest pose.
+    pub out_of_view: bool,
+}
+
+/// Where the apple starts for these arguments.
+pub fn plan(a: &DemoArgs) -> Result<DemoPlan> {
+    let cell = *scene::GRID
+        .get(a.position)
+        .with_context(|| format!("--position must be below {}", scene::GRID.len()))?;
+    Ok(DemoPlan {
+        position: a.position,
+        cell,
+        out_of_view: scene::out_of_view(&scene::NECK_REST).contains(&a.position),
+    })
+}
+
+/// What the demo did.
+#[derive(Debug, Clone)]
+pub struct DemoReport {
+    pub plan: DemoPlan,
+    /// The apple's start (world, its centre).
+    pub apple_start: [f64; 3],
+    /// The task's success test on the sim's ground truth at the end.
+    pub check: PlateCheck,
+    /// The operator side: whether the expert finished, its duration, rates and latencies.
+    pub session: SessionReport,
+    pub states_published: u64,
+    pub frames_published: u64,
+    /// HMD frames written as PNGs, and those skipped because the disk was slower.
+    pub pngs_saved: usize,
+    pub pngs_skipped: u64,
+}
+
+impl DemoReport {
+    /// The expert finished and the apple rests on the plate.
+    pub fn succeeded(&self) -> bool {
+        self.session.finished && self.check.on_plate
+    }
+}
+
+/// Run the demo. An error means it could not run; a run whose apple missed the plate is a
+/// report with [`DemoReport::succeeded`] false.
+pub async fn run(a: &DemoArgs) -> Result<DemoReport> {
+    let plan = plan(a)?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+
+    let robot_link = Link::loopback()
+        .await
+        .context("opening the robot's session")?;
+    let operator_link = Link::open(&LinkConfig::loopback_connect(&robot_link.locators().await))
+        .await
+        .context("opening the operator's session")?;
+    if !operator_link
+        .wait_for_peers(1, Duration::from_secs(10))
+        .await
+    {
+        bail!("the robot and operator sessions did not connect on loopback");
+    }
+    let config = RobotConfig {
+        robot: "demo".to_owned(),
+        width: a.width,
+        height: a.height,
+        ..Default::default()
+    };
+    let setup = SimSetup::desk(&config)?.with_grid_position(a.position)?;
+    let robot = SimRobot::start(&robot_link, setup).await?;
+    let apple0 = robot.apple_start();
+
+    let truth = robot.sim().clone();
+    let apple = Box::new(move || truth.world().apple_position());
+    // PNGs are written on their own thread so the 90 Hz display loop never waits on the disk.
+    let (png_tx, png_rx) = std::sync::mpsc::sync_channel::<(u64, HmdFrame)>(8);
+    let out_dir = a.out.clone();
+    let writer = std::thread::spawn(move || -> Result<usize> {
+        let mut saved = 0;
+        for (index, frame) in png_rx {
+            let path = out_dir.join(format!("hmd_{index:05}.png"));
+            frame
+                .write_png(&path)
+                .with_context(|| format!("writing {}", path.display()))?;
+            saved += 1;
+        }
+        Ok(saved)
+    });
+    let mut pngs_skipped = 0u64;
+    let mut on_frame = |info: &kubi_operator::app::StepInfo, px: Option<&HmdFrame>| {
+        if let Some(px) = px
+            && png_tx.try_send((info.index, px.clone())).is_err()
+        {
+            pngs_skipped += 1;
+        }
+    };
+    let session = run_scripted(
+        &operator_link,
+        SessionConfig {
+            robot: config.robot.clone(),
+            expert: ExpertConfig {
+                neck: if a.no_neck {
+                    NeckMode::Fixed
+                } else {
+                    NeckMode::Active
+                },
+                ..Default::default()
+            },
+            model: RobotModel::desk(),
+            display: EyeDisplay::vive_pro_eye_sized(a.hmd_width, a.hmd_height),
+            view: if a.head_locked {
+                ViewMode::HeadLocked
+            } else {
+                ViewMode::Decoupled
+            },
+            display_hz: a.hz,
+            read_back_every: Some(a.png_every.max(1)),
+            timeout: Duration::from_secs_f64(a.timeout),
+            window: a.window,
+        },
+        apple,
+        &mut on_frame,
+    )
+    .await?;
+    drop(png_tx);
+    let pngs_saved = writer
+        .join()
+        .map_err(|_| anyhow::anyhow!("the PNG writer thread panicked"))??;
+    let stats = robot.stats().clone();
+    let check = robot.stop()?.plate_check();
+    Ok(DemoReport {
+        plan,
+        apple_start: [apple0.x, apple0.y, apple0.z],
+        check,
+        session,
+        states_published: stats.states_published.load(Ordering::Relaxed),
+        frames_published: stats.frames_published.load(Ordering::Relaxed),
+        pngs_saved,
+        pngs_skipped,
+    })
+}

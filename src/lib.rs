@@ -1,0 +1,73 @@
+//! # kubi — the system's commands as library functions
+//!
+//! For: the commands that compose several crates into one run — `demo` (sim robot + operator
+//! app + scripted expert), `collect` (scripted demonstrations → MCAP), `run` and `eval` (the sim
+//! robot under a served policy), `serve` (the inference server), `robot` (the agent alone),
+//! `link_check` — as functions that take the command's one `Args` struct and return a typed
+//! report. The `kubi` binary (`src/main.rs`, `src/cli/`) parses arguments, calls these, and
+//! prints the reports; tests call them directly and assert on the reports.
+//!
+//! Must not: print to stdout (progress reaches the caller through callbacks; the CLI prints),
+//! install signal handlers (the caller passes a [`Stop`] flag), or hold logic a crate should own:
+//! the control loop, safety, rendering, recording and inference are the crates' (see
+//! `ARCHITECTURE.md`). A simulated robot is brought up only through
+//! [`kubi_robot::sim::SimRobot`].
+
+pub mod collect;
+pub mod demo;
+pub mod link_check;
+pub mod policy;
+pub mod robot;
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// A flag the caller sets to end a long command early (the CLI sets it on Ctrl-C). Cloning
+/// shares it.
+#[derive(Debug, Clone, Default)]
+pub struct Stop(Arc<AtomicBool>);
+
+impl Stop {
+    pub fn new() -> Stop {
+        Stop::default()
+    }
+
+    /// Ask the command to stop.
+    pub fn set(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+
+    pub fn is_set(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+}
+
+/// The software version written into recordings: this build's version and git commit.
+pub fn software_version() -> String {
+    let hash = env!("KUBI_GIT_HASH");
+    if hash.is_empty() {
+        format!("kubi {}", env!("CARGO_PKG_VERSION"))
+    } else {
+        format!("kubi {} (git {hash})", env!("CARGO_PKG_VERSION"))
+    }
+}
+
+/// Parse a command's `Args` struct from command-line words (without the program name), with
+/// the defaults the CLI has: for tests and for programs that drive kubi as a library.
+pub fn parse_args<A: clap::Args>(words: &[&str]) -> Result<A, clap::Error> {
+    #[derive(Debug, clap::Parser)]
+    struct Wrap<A: clap::Args> {
+        #[command(flatten)]
+        inner: A,
+    }
+    let argv = std::iter::once("kubi").chain(words.iter().copied());
+    <Wrap<A> as clap::Parser>::try_parse_from(argv).map(|w| w.inner)
+}
+
+/// A run length: finite and positive.
+pub(crate) fn check_seconds(what: &str, s: f64) -> anyhow::Result<()> {
+    if !(s.is_finite() && s > 0.0) {
+        anyhow::bail!("{what} must be a positive number of seconds, got {s}");
+    }
+    Ok(())
+}

@@ -1,0 +1,99 @@
+//! `kubi robot --sim`: the robot agent alone with the simulated robot, until Ctrl-C or a
+//! duration. Real backends (UR RTDE, Dynamixel neck, UVC stereo) are not built yet: anything
+//! but `--sim` is refused.
+
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use kubi_link::Link;
+use kubi_robot::config::{RobotConfig, TimeSetting};
+use kubi_robot::sim::{SimRobot, SimSetup};
+
+use crate::Stop;
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct RobotArgs {
+    /// Use the MuJoCo simulated robot (the only backend built so far).
+    #[arg(long)]
+    pub sim: bool,
+    /// Real time (default).
+    #[arg(long, conflicts_with = "lockstep")]
+    pub paced: bool,
+    /// As fast as it goes, deterministic (simulation only).
+    #[arg(long)]
+    pub lockstep: bool,
+    /// TOML configuration (robot name, rates, resolution, endpoints, body); see docs/robot.md.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Stop after this many seconds of (simulated) time.
+    #[arg(long)]
+    pub duration: Option<f64>,
+}
+
+/// The robot is up: what the CLI announces (its first line names the locators).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotReady {
+    pub config: RobotConfig,
+    pub locators: Vec<String>,
+}
+
+/// What the agent did before it stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RobotReport {
+    pub ticks: u64,
+    pub states_published: u64,
+    pub frames_published: u64,
+    pub camera_errors: u64,
+    pub overruns: u64,
+}
+
+/// Run the agent with the simulated robot until `stop` is set or the duration passes.
+pub async fn run(
+    a: &RobotArgs,
+    stop: &Stop,
+    on_ready: impl FnOnce(&RobotReady),
+) -> Result<RobotReport> {
+    if !a.sim {
+        bail!(
+            "only the simulated robot is built so far: run `kubi robot --sim` (real drivers are not built yet)"
+        );
+    }
+    if let Some(d) = a.duration {
+        crate::check_seconds("--duration", d)?;
+    }
+    let mut cfg = match &a.config {
+        Some(p) => RobotConfig::from_file(p)?,
+        None => RobotConfig::default(),
+    };
+    if a.lockstep {
+        cfg.time = TimeSetting::Lockstep;
+    }
+    let mut setup = SimSetup::desk(&cfg)?;
+    if let Some(d) = a.duration {
+        setup = setup.for_seconds(d);
+    }
+    let link = Link::open(&cfg.link())
+        .await
+        .context("opening the Zenoh session")?;
+    let robot = SimRobot::start(&link, setup).await?;
+    on_ready(&RobotReady {
+        locators: link.locators().await,
+        config: cfg,
+    });
+    while !stop.is_set() && !robot.finished() {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let s = robot.stats().clone();
+    robot.stop()?;
+    link.close().await?;
+    let get = |c: &std::sync::atomic::AtomicU64| c.load(Ordering::Relaxed);
+    Ok(RobotReport {
+        ticks: get(&s.ticks),
+        states_published: get(&s.states_published),
+        frames_published: get(&s.frames_published),
+        camera_errors: get(&s.camera_errors),
+        overruns: get(&s.overruns),
+    })
+}
