@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use kubi_link::{Link, LinkConfig};
 use kubi_operator::expert::{ExpertConfig, NeckMode};
-use kubi_operator::projection::{EyeDisplay, ViewMode};
+use kubi_operator::projection::ViewMode;
 use kubi_operator::session::{SessionConfig, run_scripted};
 use kubi_protocol::messages::{EpisodeInfo, OperatorMode, Outcome};
 use kubi_protocol::rand::SplitMix64;
@@ -59,14 +59,8 @@ pub struct CollectArgs {
     pub width: u32,
     #[arg(long, default_value_t = 252)]
     pub height: u32,
-    /// HMD size per eye (rendered headless).
-    #[arg(long, default_value_t = 720)]
-    pub hmd_width: u32,
-    #[arg(long, default_value_t = 800)]
-    pub hmd_height: u32,
-    /// Display rate, Hz.
-    #[arg(long, default_value_t = 90.0)]
-    pub hz: f64,
+    #[command(flatten)]
+    pub hmd: crate::HmdArgs,
     /// Give up on one episode after this many seconds (recorded with outcome failure).
     #[arg(long, default_value_t = 60.0)]
     pub timeout: f64,
@@ -237,9 +231,9 @@ pub async fn run(
                 ..Default::default()
             },
             model: RobotModel::desk(),
-            display: EyeDisplay::vive_pro_eye_sized(a.hmd_width, a.hmd_height),
+            display: a.hmd.display(),
             view: ViewMode::Decoupled,
-            display_hz: a.hz,
+            display_hz: a.hmd.hz,
             read_back_every: None,
             timeout: Duration::from_secs_f64(a.timeout),
             window: false,

@@ -11,7 +11,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use kubi_link::{Link, LinkConfig};
 use kubi_operator::expert::{ExpertConfig, NeckMode};
-use kubi_operator::projection::{EyeDisplay, ViewMode};
+use kubi_operator::projection::ViewMode;
 use kubi_operator::render::HmdFrame;
 use kubi_operator::session::{SessionConfig, SessionReport, run_scripted};
 use kubi_robot::config::RobotConfig;
@@ -32,16 +32,8 @@ pub struct DemoArgs {
     pub width: u32,
     #[arg(long, default_value_t = 180)]
     pub height: u32,
-    /// HMD size per eye, rendered headless with the Vive Pro Eye's field of view. The real
-    /// 1440×1600 is too slow for 90 Hz on lavapipe next to the simulator (docs/benchmarks.md);
-    /// use it where a GPU is present.
-    #[arg(long, default_value_t = 720)]
-    pub hmd_width: u32,
-    #[arg(long, default_value_t = 800)]
-    pub hmd_height: u32,
-    /// Display rate, Hz (the Vive Pro Eye: 90).
-    #[arg(long, default_value_t = 90.0)]
-    pub hz: f64,
+    #[command(flatten)]
+    pub hmd: crate::HmdArgs,
     /// The conventional head-locked view instead of decoupled projection (for comparison).
     #[arg(long)]
     pub head_locked: bool,
@@ -170,13 +162,13 @@ pub async fn run(a: &DemoArgs) -> Result<DemoReport> {
                 ..Default::default()
             },
             model: RobotModel::desk(),
-            display: EyeDisplay::vive_pro_eye_sized(a.hmd_width, a.hmd_height),
+            display: a.hmd.display(),
             view: if a.head_locked {
                 ViewMode::HeadLocked
             } else {
                 ViewMode::Decoupled
             },
-            display_hz: a.hz,
+            display_hz: a.hmd.hz,
             read_back_every: Some(a.png_every.max(1)),
             timeout: Duration::from_secs_f64(a.timeout),
             window: a.window,

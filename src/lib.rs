@@ -64,6 +64,28 @@ pub fn parse_args<A: clap::Args>(words: &[&str]) -> Result<A, clap::Error> {
     <Wrap<A> as clap::Parser>::try_parse_from(argv).map(|w| w.inner)
 }
 
+/// The headless HMD the scripted expert's operator app renders (`demo`, `collect`).
+#[derive(Debug, Clone, Copy, PartialEq, clap::Args)]
+pub struct HmdArgs {
+    /// HMD size per eye, rendered headless with the Vive Pro Eye's field of view. The real
+    /// 1440×1600 is too slow for 90 Hz on lavapipe next to the simulator (docs/benchmarks.md);
+    /// use it where a GPU is present.
+    #[arg(long, default_value_t = 720)]
+    pub hmd_width: u32,
+    #[arg(long, default_value_t = 800)]
+    pub hmd_height: u32,
+    /// Display rate, Hz (the Vive Pro Eye: 90).
+    #[arg(long, default_value_t = 90.0)]
+    pub hz: f64,
+}
+
+impl HmdArgs {
+    /// One eye's display at this size.
+    pub fn display(&self) -> kubi_operator::projection::EyeDisplay {
+        kubi_operator::projection::EyeDisplay::vive_pro_eye_sized(self.hmd_width, self.hmd_height)
+    }
+}
+
 /// A run length: finite and positive.
 pub(crate) fn check_seconds(what: &str, s: f64) -> anyhow::Result<()> {
     if !(s.is_finite() && s > 0.0) {

@@ -46,8 +46,8 @@ pub async fn run(a: DemoArgs) -> Result<()> {
     println!(
         "HMD: {} frames at {}×{} per eye on {} ({:.1} Hz; period p50 {:.2} ms, p99 {:.2} ms; render p50 {:.2} ms, p99 {:.2} ms), {} view",
         r.display_frames,
-        a.hmd_width,
-        a.hmd_height,
+        a.hmd.hmd_width,
+        a.hmd.hmd_height,
         report.session.gpu,
         r.display_frames as f64 / secs,
         r.display_period_ms.0,
