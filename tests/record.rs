@@ -478,6 +478,46 @@ fn frame(seq: u64) -> StereoFrame {
     }
 }
 
+/// A robot model file for `kubi record --robot-model`: the sim desk's numbers but the neck
+/// pivot 13 cm higher.
+const ROBOT_MODEL_TOML: &str = r#"
+[arm]
+base_position = [0.25, -0.51, 0.97]
+base_yaw = 3.141592653589793
+tool_length = 0.145
+[head]
+neck_pivot = [0.0, 0.0, 1.40]
+camera_offset = [0.06, 0.0, 0.08]
+stereo_baseline_m = 0.063
+"#;
+
+/// `kubi record --robot-model` refuses a file with an unknown key before it connects, naming
+/// the file and the key.
+#[test]
+fn a_robot_model_file_with_a_typo_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("typo.toml");
+    std::fs::write(
+        &file,
+        ROBOT_MODEL_TOML.replace("tool_length", "tool_lenght"),
+    )
+    .unwrap();
+    let (ok, out) = kubi(&[
+        "record",
+        "--robot-model",
+        file.to_str().unwrap(),
+        "--out",
+        dir.path().to_str().unwrap(),
+        "--duration",
+        "0",
+    ]);
+    assert!(!ok, "{out}");
+    assert!(
+        out.contains("typo.toml") && out.contains("tool_lenght"),
+        "{out}"
+    );
+}
+
 fn kubi(args: &[&str]) -> (bool, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_kubi"))
         .args(args)
@@ -500,11 +540,15 @@ async fn a_recorder_killed_mid_episode_leaves_a_file_that_repair_salvages() {
     let keys = RobotKeys::new(robot).unwrap();
     let link = Link::loopback().await.unwrap();
     let at = link.locators().await;
+    // This robot's neck sits 13 cm higher than the sim's: its /tf must say so.
+    let model_file = dir.path().join("robot-model.toml");
+    std::fs::write(&model_file, ROBOT_MODEL_TOML).unwrap();
     let mut child = Command::new(env!("CARGO_BIN_EXE_kubi"))
         .args(["record", "--robot", robot, "--start", "--task", "kill-test"])
         .args(["--apple", "0.5,-0.2,0.755", "--mode", "no-neck", "--out"])
         .arg(dir.path())
-        .args(["--connect", &at[0]])
+        .args(["--connect", &at[0], "--robot-model"])
+        .arg(&model_file)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .spawn()
@@ -600,6 +644,32 @@ async fn a_recorder_killed_mid_episode_leaves_a_file_that_repair_salvages() {
     assert!(!meta["kubi.episode"]["software_version"].is_empty());
     assert!(!meta.contains_key("kubi.episode_end"));
     assert_eq!(meta["kubi.repair"]["source_complete"], "false");
+    // Every /tf has the neck where the --robot-model file put it, not at the sim's pivot.
+    let mut tfs = 0u64;
+    EpisodeReader::open(&fixed)
+        .unwrap()
+        .raw(
+            |_| {},
+            |m| {
+                if m.topic == topics::TF {
+                    let tf = record::encode::decode_transforms(m.data).unwrap();
+                    let neck = tf
+                        .transforms
+                        .iter()
+                        .find(|t| t.child_frame_id == record::schema::frames::NECK_BASE)
+                        .unwrap();
+                    let v = neck.translation.unwrap();
+                    assert_eq!([v.x, v.y, v.z], [0.0, 0.0, 1.40]);
+                    tfs += 1;
+                }
+            },
+        )
+        .unwrap();
+    // One per state (a chunk may end between a state's /state and its /tf).
+    assert!(
+        tfs <= n_states && tfs + 1 >= n_states,
+        "{tfs} /tf, {n_states} states"
+    );
     // A complete file repairs into the same messages.
     let again = dir.path().join("again.mcap");
     let r = record::repair(&fixed, &again).unwrap();

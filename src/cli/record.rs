@@ -130,6 +130,11 @@ pub struct RecordArgs {
     /// Queue budget, messages.
     #[arg(long, default_value_t = 2048)]
     queue_messages: usize,
+    /// The robot's body for /tf: a TOML file with [arm] base_position, base_yaw, tool_length
+    /// and [head] neck_pivot, camera_offset, stereo_baseline_m (docs/recording.md). Default:
+    /// the simulated desk robot.
+    #[arg(long, value_name = "FILE")]
+    robot_model: Option<PathBuf>,
     #[command(flatten)]
     net: NetArgs,
 }
@@ -259,6 +264,11 @@ fn print_report(r: &RecorderReport) {
 }
 
 async fn run_record(a: RecordArgs) -> Result<()> {
+    // A bad model file fails before anything connects.
+    let model = match &a.robot_model {
+        Some(file) => record::read_robot_model(file)?,
+        None => kubi_robot_model::RobotModel::desk(),
+    };
     let link = Link::open(&a.net.link())
         .await
         .context("opening the Zenoh session")?;
@@ -266,6 +276,7 @@ async fn run_record(a: RecordArgs) -> Result<()> {
     cfg.queue_bytes = a.queue_mib.max(1) << 20;
     cfg.queue_messages = a.queue_messages.max(1);
     cfg.software_version = kubi::software_version();
+    cfg.model = model;
     let recorder = Recorder::start(&link, cfg).await?;
     let events = recorder.events();
     let keys = RobotKeys::new(&a.robot)?;

@@ -151,6 +151,7 @@ fn main() {
                 info: EpisodeInfo::default(),
                 software_version: "bench".into(),
                 start_ns: T0,
+                model: kubi_robot_model::RobotModel::desk(),
             },
             &opts,
         )

@@ -5,19 +5,23 @@
 //!   `/camera/info` (JSON: size, intrinsics, baseline, neck at capture), `/camera/left` and
 //!   `/camera/right` (`foxglove.CompressedImage`, the JPEG bytes untouched).
 //! - A robot state becomes `/state` (JSON) and `/tf` (`foxglove.FrameTransforms`: the neck, the
-//!   two cameras and the tool at the state's sample time).
+//!   two cameras and the tool at the state's sample time, mounted as the robot's
+//!   [`RobotModel`] says).
 //! - Every other message is one JSON message: the envelope's `seq`, `stamp_ns`, `sent_ns`
 //!   followed by the message's own fields (the protocol types' serde layout).
 //!
 //! Log time is always the envelope's `stamp_ns` (capture / sample time), the MCAP sequence its
 //! `seq` (low 32 bits).
+//!
+//! Must not: do I/O, or use the sim's geometry constants for a robot (the mounting comes from
+//! the [`RobotModel`] it is given).
 
 use kubi_protocol::camera::Intrinsics;
-use kubi_protocol::geometry::STEREO_BASELINE_M;
 use kubi_protocol::messages::{NeckPose, RobotState, StereoFrame};
-use kubi_protocol::rotation::{Pose10, base_from_optical};
+use kubi_protocol::rotation::{Pose10, RotationError, base_from_optical};
+use kubi_protocol::validate::ValidationError;
 use kubi_protocol::{Header, Message, MessageKind, PROTOCOL_VERSION};
-use kubi_robot_model::scene;
+use kubi_robot_model::RobotModel;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use prost::Message as _;
 use serde::de::DeserializeOwned;
@@ -26,14 +30,18 @@ use serde::{Deserialize, Serialize};
 use super::schema::{self, frames, topics};
 
 /// Why a payload could not be turned into channel messages or back.
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Debug, thiserror::Error)]
 pub enum CodecError {
     #[error("json: {0}")]
-    Json(String),
+    Json(#[from] serde_json::Error),
     #[error("protobuf: {0}")]
-    Protobuf(String),
-    #[error("{0}")]
-    Invalid(String),
+    Protobuf(#[from] prost::DecodeError),
+    /// Decoded, but not a valid message (checked like the wire's).
+    #[error(transparent)]
+    Invalid(#[from] ValidationError),
+    /// The state's end-effector pose is not a proper rotation.
+    #[error("ee_pose: {0}")]
+    Pose(#[source] RotationError),
 }
 
 /// One MCAP message to write.
@@ -69,7 +77,7 @@ pub struct CameraInfo {
 }
 
 fn json<T: Serialize>(v: &T) -> Result<Vec<u8>, CodecError> {
-    serde_json::to_vec(v).map_err(|e| CodecError::Json(e.to_string()))
+    Ok(serde_json::to_vec(v)?)
 }
 
 /// A message as JSON with its envelope.
@@ -91,11 +99,8 @@ pub fn encode_json<M: Message>(
 
 /// A kubi JSON message back into its envelope and message (validated like the wire's).
 pub fn decode_json<M: Message + DeserializeOwned>(data: &[u8]) -> Result<(Header, M), CodecError> {
-    let s: Stamped<M> =
-        serde_json::from_slice(data).map_err(|e| CodecError::Json(e.to_string()))?;
-    s.msg
-        .validate()
-        .map_err(|e| CodecError::Invalid(e.to_string()))?;
+    let s: Stamped<M> = serde_json::from_slice(data)?;
+    s.msg.validate()?;
     Ok((header_of::<M>(s.seq, s.stamp_ns, s.sent_ns), s.msg))
 }
 
@@ -150,12 +155,12 @@ pub fn encode_frame(header: &Header, f: &StereoFrame) -> Result<[ChannelMessage;
 
 /// `/camera/info` back into the frame's envelope and everything but the JPEGs.
 pub fn decode_camera_info(data: &[u8]) -> Result<CameraInfo, CodecError> {
-    serde_json::from_slice(data).map_err(|e| CodecError::Json(e.to_string()))
+    Ok(serde_json::from_slice(data)?)
 }
 
 /// A `foxglove.CompressedImage` (the JPEG and its stamp).
 pub fn decode_image(data: &[u8]) -> Result<schema::CompressedImage, CodecError> {
-    schema::CompressedImage::decode(data).map_err(|e| CodecError::Protobuf(e.to_string()))
+    Ok(schema::CompressedImage::decode(data)?)
 }
 
 /// Rebuild the frame from its three channel messages (validated like the wire's).
@@ -173,24 +178,26 @@ pub fn decode_frame(
         left_jpeg: left.data,
         right_jpeg: right.data,
     };
-    frame
-        .validate()
-        .map_err(|e| CodecError::Invalid(e.to_string()))?;
+    frame.validate()?;
     Ok((
         header_of::<StereoFrame>(info.seq, info.stamp_ns, info.sent_ns),
         frame,
     ))
 }
 
-/// A robot state: `/state` and, when its end-effector pose is a proper rotation, `/tf`.
+/// A robot state: `/state` and, when its end-effector pose is a proper rotation, `/tf` (the
+/// mounting from `model`).
 pub fn encode_state(
     header: &Header,
     s: &RobotState,
+    model: &RobotModel,
 ) -> Result<(ChannelMessage, Option<ChannelMessage>), CodecError> {
-    let tf = transforms(header.stamp_ns, s).ok().map(|t| ChannelMessage {
-        topic: topics::TF,
-        data: t.encode_to_vec(),
-    });
+    let tf = transforms(header.stamp_ns, s, model)
+        .ok()
+        .map(|t| ChannelMessage {
+            topic: topics::TF,
+            data: t.encode_to_vec(),
+        });
     Ok((encode_json(topics::STATE, header, s)?, tf))
 }
 
@@ -221,32 +228,30 @@ fn transform(
 }
 
 /// The transform tree at a state: `world → neck_base → head → camera_left / camera_right`
-/// (the mounting from the scene model, the neck from the state) and `world → arm_base`,
-/// `world → tool` (the end effector from the state's 10-D pose).
-pub fn transforms(stamp_ns: u64, s: &RobotState) -> Result<schema::FrameTransforms, CodecError> {
-    let pivot = Isometry3::translation(
-        scene::NECK_PIVOT[0],
-        scene::NECK_PIVOT[1],
-        scene::NECK_PIVOT[2],
-    );
+/// (the mounting from `model`'s head, the neck from the state) and `world → arm_base` (from
+/// `model`'s arm mount), `world → tool` (the end effector from the state's 10-D pose).
+pub fn transforms(
+    stamp_ns: u64,
+    s: &RobotState,
+    model: &RobotModel,
+) -> Result<schema::FrameTransforms, CodecError> {
+    let pivot = model.neck_base();
     let head = Isometry3::from_parts(
         Translation3::identity(),
         UnitQuaternion::from_axis_angle(&Vector3::z_axis(), s.neck.yaw)
             * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), s.neck.pitch),
     );
     let optical = UnitQuaternion::from_rotation_matrix(&base_from_optical());
+    let offset = model.head.camera_offset;
+    let half_baseline = model.head.stereo_baseline_m / 2.0;
     let eye = |lateral: f64| {
         Isometry3::from_parts(
-            Translation3::new(
-                scene::CAMERA_OFFSET[0],
-                scene::CAMERA_OFFSET[1] + lateral,
-                scene::CAMERA_OFFSET[2],
-            ),
+            Translation3::new(offset[0], offset[1] + lateral, offset[2]),
             optical,
         )
     };
     let tool = Pose10::from_array(&s.ee_pose)
-        .map_err(|e| CodecError::Invalid(format!("ee_pose: {e}")))?
+        .map_err(CodecError::Pose)?
         .isometry();
     Ok(schema::FrameTransforms {
         transforms: vec![
@@ -256,20 +261,15 @@ pub fn transforms(stamp_ns: u64, s: &RobotState) -> Result<schema::FrameTransfor
                 stamp_ns,
                 frames::HEAD,
                 frames::CAMERA_LEFT,
-                &eye(STEREO_BASELINE_M / 2.0),
+                &eye(half_baseline),
             ),
             transform(
                 stamp_ns,
                 frames::HEAD,
                 frames::CAMERA_RIGHT,
-                &eye(-STEREO_BASELINE_M / 2.0),
+                &eye(-half_baseline),
             ),
-            transform(
-                stamp_ns,
-                frames::WORLD,
-                frames::ARM_BASE,
-                &scene::arm().base,
-            ),
+            transform(stamp_ns, frames::WORLD, frames::ARM_BASE, &model.arm_base()),
             transform(stamp_ns, frames::WORLD, frames::TOOL, &tool),
         ],
     })
@@ -277,7 +277,7 @@ pub fn transforms(stamp_ns: u64, s: &RobotState) -> Result<schema::FrameTransfor
 
 /// A `foxglove.FrameTransforms`.
 pub fn decode_transforms(data: &[u8]) -> Result<schema::FrameTransforms, CodecError> {
-    schema::FrameTransforms::decode(data).map_err(|e| CodecError::Protobuf(e.to_string()))
+    Ok(schema::FrameTransforms::decode(data)?)
 }
 
 /// The JSON topic a kind is written to (frames and states have their own encoders).
@@ -300,7 +300,10 @@ mod tests {
     use kubi_protocol::jpeg::JpegCodec;
     use kubi_protocol::messages::*;
     use kubi_protocol::test_scene;
+    use kubi_robot_model::{Eye, scene};
     use serde_json::Value;
+    use std::collections::BTreeMap;
+    use std::error::Error as _;
 
     fn header<M: Message>(seq: u64) -> Header {
         Header::new::<M>(seq, 1_750_000_000_000_000_123, 1_750_000_000_000_500_000)
@@ -465,44 +468,110 @@ mod tests {
         ));
     }
 
+    /// A decoded `/tf` as child frame → (parent frame, pose in the parent).
+    fn tree(tf: &schema::FrameTransforms) -> BTreeMap<String, (String, Isometry3<f64>)> {
+        tf.transforms
+            .iter()
+            .map(|t| {
+                let v = t.translation.unwrap();
+                let q = t.rotation.unwrap();
+                let pose = Isometry3::from_parts(
+                    Translation3::new(v.x, v.y, v.z),
+                    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z)),
+                );
+                (t.child_frame_id.clone(), (t.parent_frame_id.clone(), pose))
+            })
+            .collect()
+    }
+
+    /// The world pose of `frame`, composed up the tree.
+    fn world_pose(
+        tree: &BTreeMap<String, (String, Isometry3<f64>)>,
+        frame: &str,
+    ) -> Isometry3<f64> {
+        let mut pose = Isometry3::identity();
+        let mut at = frame.to_owned();
+        while at != frames::WORLD {
+            let (parent, t) = &tree[&at];
+            pose = t * pose;
+            at = parent.clone();
+        }
+        pose
+    }
+
+    fn assert_same_pose(a: &Isometry3<f64>, b: &Isometry3<f64>) {
+        assert!(
+            (a.translation.vector - b.translation.vector).norm() < 1e-9,
+            "{a} vs {b}"
+        );
+        assert!(a.rotation.angle_to(&b.rotation) < 1e-9, "{a} vs {b}");
+    }
+
     #[test]
     fn states_give_json_and_the_transform_tree() {
         let h = header::<RobotState>(9);
         let s = state();
-        let (json, tf) = encode_state(&h, &s).unwrap();
+        let (json, tf) = encode_state(&h, &s, &RobotModel::desk()).unwrap();
         check_schema(&json);
         assert_eq!(decode_json::<RobotState>(&json.data).unwrap(), (h, s));
         let tf = decode_transforms(&tf.unwrap().data).unwrap();
-        let find = |child: &str| {
-            tf.transforms
-                .iter()
-                .find(|t| t.child_frame_id == child)
-                .unwrap()
-                .clone()
-        };
+        let tree = tree(&tf);
+        assert_eq!(tree[frames::NECK_BASE].0, frames::WORLD);
+        assert_eq!(tree[frames::HEAD].0, frames::NECK_BASE);
+        assert_eq!(tree[frames::CAMERA_LEFT].0, frames::HEAD);
         // Composing world → neck_base → head → camera_left gives the scene's camera pose.
-        let iso = |t: &schema::FrameTransform| {
-            let v = t.translation.unwrap();
-            let q = t.rotation.unwrap();
-            Isometry3::from_parts(
-                Translation3::new(v.x, v.y, v.z),
-                UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z)),
-            )
-        };
         for (child, eye) in [
             (frames::CAMERA_LEFT, scene::Eye::Left),
             (frames::CAMERA_RIGHT, scene::Eye::Right),
         ] {
-            let cam = iso(&find(frames::NECK_BASE)) * iso(&find(frames::HEAD)) * iso(&find(child));
-            let truth = scene::camera_pose(&s.neck, eye);
-            assert!((cam.translation.vector - truth.translation.vector).norm() < 1e-9);
-            assert!(cam.rotation.angle_to(&truth.rotation) < 1e-9);
+            assert_same_pose(&world_pose(&tree, child), &scene::camera_pose(&s.neck, eye));
         }
-        let tool = iso(&find(frames::TOOL));
+        assert_same_pose(&world_pose(&tree, frames::ARM_BASE), &scene::arm().base);
+        let tool = world_pose(&tree, frames::TOOL);
         assert!((tool.translation.vector - scene::home_tcp().translation.vector).norm() < 1e-9);
         for t in &tf.transforms {
             assert_eq!(t.timestamp.unwrap().to_ns(), Some(h.stamp_ns));
         }
+    }
+
+    #[test]
+    fn another_robot_model_moves_the_transform_tree_with_it() {
+        let s = state();
+        let mut model = RobotModel::desk();
+        model.head.neck_pivot = [0.1, -0.05, 1.40];
+        model.head.camera_offset = [0.09, 0.01, 0.05];
+        model.head.stereo_baseline_m = 0.12;
+        model.arm.base_position = [0.30, -0.45, 0.90];
+        model.arm.base_yaw = 2.5;
+        let desk = tree(&transforms(1, &s, &RobotModel::desk()).unwrap());
+        let other = tree(&transforms(1, &s, &model).unwrap());
+        for eye in Eye::BOTH {
+            let child = match eye {
+                Eye::Left => frames::CAMERA_LEFT,
+                Eye::Right => frames::CAMERA_RIGHT,
+            };
+            let cam = world_pose(&other, child);
+            // The robot's own geometry, not the sim's.
+            assert_same_pose(&cam, &model.camera_pose(&s.neck, eye));
+            let sim = world_pose(&desk, child);
+            assert!((cam.translation.vector - sim.translation.vector).norm() > 0.05);
+        }
+        let l = world_pose(&other, frames::CAMERA_LEFT).translation.vector;
+        let r = world_pose(&other, frames::CAMERA_RIGHT).translation.vector;
+        assert!(((l - r).norm() - 0.12).abs() < 1e-12);
+        assert_same_pose(&world_pose(&other, frames::NECK_BASE), &model.neck_base());
+        assert_same_pose(&world_pose(&other, frames::ARM_BASE), &model.arm_base());
+        assert!(
+            world_pose(&other, frames::ARM_BASE)
+                .rotation
+                .angle_to(&world_pose(&desk, frames::ARM_BASE).rotation)
+                > 0.5
+        );
+        // The tool comes from the state, whatever the model.
+        assert_same_pose(
+            &world_pose(&other, frames::TOOL),
+            &world_pose(&desk, frames::TOOL),
+        );
     }
 
     #[test]
@@ -572,12 +641,41 @@ mod tests {
             decode_json::<RobotState>(&serde_json::to_vec(&v).unwrap()),
             Err(CodecError::Invalid(_))
         ));
-        assert!(decode_image(&[0xff, 0xff, 0xff]).is_err());
+        assert!(matches!(
+            decode_image(&[0xff, 0xff, 0xff]),
+            Err(CodecError::Protobuf(_))
+        ));
         assert!(decode_transforms(&[0x0a, 0x05]).is_err());
         let mut bad = state();
         bad.ee_pose = [0.0; 10];
-        let (json, tf) = encode_state(&h, &bad).unwrap();
+        let (json, tf) = encode_state(&h, &bad, &RobotModel::desk()).unwrap();
         assert!(tf.is_none(), "a degenerate pose has no transform");
         check_schema(&json);
+    }
+
+    #[test]
+    fn codec_errors_keep_their_cause() {
+        let e = decode_json::<RobotState>(b"{").unwrap_err();
+        assert!(matches!(e, CodecError::Json(_)));
+        let cause = e.source().unwrap();
+        assert!(cause.downcast_ref::<serde_json::Error>().is_some());
+        assert!(e.to_string().starts_with("json: "), "{e}");
+
+        let e = decode_transforms(&[0x0a, 0x05]).unwrap_err();
+        assert!(
+            e.source()
+                .unwrap()
+                .downcast_ref::<prost::DecodeError>()
+                .is_some()
+        );
+
+        let mut bad = state();
+        bad.ee_pose = [0.0; 10];
+        let e = transforms(1, &bad, &RobotModel::desk()).unwrap_err();
+        assert_eq!(
+            e.source().unwrap().downcast_ref::<RotationError>(),
+            Some(&RotationError::Degenerate)
+        );
+        assert!(e.to_string().starts_with("ee_pose: "), "{e}");
     }
 }

@@ -1,6 +1,8 @@
 //! `kubi dataset info`: what a recording, or a folder of them, holds — episodes and their
 //! metadata, durations, per-channel message counts and rates, gaps, log times going backwards,
 //! outcome counts, and which files were cut off (and need `kubi dataset repair`).
+//!
+//! Must not: change a file (it only reads; [`crate::repair`] writes a salvaged copy).
 
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;

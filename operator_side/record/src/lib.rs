@@ -21,6 +21,7 @@
 //! - [`replay`]: publishing a recording back onto Zenoh at the recorded pace or faster.
 //! - [`info`]: what a file or folder of recordings holds (episodes, rates, gaps, outcomes).
 //! - [`repair`]: salvaging every complete chunk of a file cut off by a crash.
+//! - [`robot_model`]: the recorded robot's body (its `/tf` geometry) from a TOML file.
 //!
 //! `docs/recording.md` documents the file layout, every channel and schema.
 
@@ -30,6 +31,7 @@ pub mod reader;
 pub mod recorder;
 pub mod repair;
 pub mod replay;
+pub mod robot_model;
 pub mod schema;
 pub mod writer;
 
@@ -42,6 +44,7 @@ pub use reader::{EpisodeReader, Recorded};
 pub use recorder::{Recorder, RecorderConfig, RecorderEvent, RecorderReport, TopicCounts};
 pub use repair::{RepairReport, repair};
 pub use replay::{ReplayConfig, ReplayReport, replay};
+pub use robot_model::read_robot_model;
 pub use writer::{EpisodeMeta, EpisodeSummary, EpisodeWriter, WriterOptions};
 
 /// Errors of recording, reading, replaying and repairing.
@@ -55,6 +58,14 @@ pub enum RecordError {
     },
     #[error("mcap: {0}")]
     Mcap(#[from] mcap::McapError),
+    #[error("json: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("robot model {path}: {source}")]
+    RobotModel {
+        path: PathBuf,
+        #[source]
+        source: toml::de::Error,
+    },
     #[error(transparent)]
     Link(#[from] kubi_link::LinkError),
     #[error(transparent)]

@@ -3,6 +3,8 @@
 //! typed messages rebuilt from the channels (what replay publishes).
 //!
 //! Memory stays at about one chunk: chunks are read and decompressed one at a time.
+//!
+//! Must not: write files or publish anything; it only reads.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;

@@ -13,6 +13,9 @@
 //! outside an episode, or failed (the file could not be written). A stop keeps the episode open
 //! for [`RecorderConfig::stop_linger`] to take in what was captured before the stop but is still
 //! on its way.
+//!
+//! Must not: block in a Zenoh callback (a full queue drops and counts instead), publish on
+//! the robot's keys, or lay out channels itself (the writer does).
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
@@ -26,6 +29,7 @@ use kubi_protocol::keys::RobotKeys;
 use kubi_protocol::messages::{EpisodeInfo, Outcome, RecordControl};
 use kubi_protocol::time::now_ns;
 use kubi_protocol::wire::peek_header;
+use kubi_robot_model::RobotModel;
 
 use super::writer::{EpisodeMeta, EpisodeSummary, EpisodeWriter, WriterOptions, Written};
 use super::{RecordError, Topic};
@@ -48,12 +52,15 @@ pub struct RecorderConfig {
     pub stop_linger: Duration,
     /// Take start/stop from `kubi/<robot>/record/control` too (besides [`Recorder::start_episode`]).
     pub listen_for_control: bool,
+    /// The recorded robot's body: where `/tf` puts the neck, the cameras and the arm.
+    pub model: RobotModel,
 }
 
 impl RecorderConfig {
     /// Defaults for `robot` writing into `out_dir`: a queue of 2048 messages / 64 MiB (about
     /// 10 s of the live stream, 2×30 Hz 1280×720 JPEG + 125 Hz state + 90 Hz gaze: 5.7 MB/s and
-    /// 245 messages/s, see docs/benchmarks.md), chunks flushed every second, 0.5 s stop linger.
+    /// 245 messages/s, see docs/benchmarks.md), chunks flushed every second, 0.5 s stop linger,
+    /// the simulated robot's body ([`RobotModel::desk`]; see [`RecorderConfig::with_model`]).
     pub fn new(robot: &str, out_dir: impl Into<PathBuf>) -> Self {
         RecorderConfig {
             robot: robot.to_owned(),
@@ -64,7 +71,14 @@ impl RecorderConfig {
             software_version: super::default_software_version(),
             stop_linger: Duration::from_millis(500),
             listen_for_control: true,
+            model: RobotModel::desk(),
         }
+    }
+
+    /// Record a robot with this body (its `/tf` uses `model`'s geometry).
+    pub fn with_model(mut self, model: RobotModel) -> Self {
+        self.model = model;
+        self
     }
 }
 
@@ -438,6 +452,7 @@ fn create_episode(
         info,
         software_version: cfg.software_version.clone(),
         start_ns,
+        model: cfg.model,
     };
     loop {
         *index += 1;

@@ -7,6 +7,8 @@
 //! writes them into a new, valid file with a fresh summary. It stops at the first record that is
 //! incomplete or damaged and says so. A `kubi.repair` metadata record notes where the file came
 //! from and what was lost.
+//!
+//! Must not: change the source file; the salvage always goes into a new file.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -236,6 +238,7 @@ mod tests {
             },
             software_version: "test".into(),
             start_ns: 1,
+            model: kubi_robot_model::RobotModel::desk(),
         };
         let mut w = EpisodeWriter::create(&path, meta, &opts).unwrap();
         for i in 0..n {

@@ -9,6 +9,9 @@
 //! Safety: a recording holds teleop commands, mode requests and e-stops. Replay refuses to run
 //! while a robot agent of the same name is alive on the network (replay under another name
 //! with [`ReplayConfig::robot`]).
+//!
+//! Must not: write or change recordings, or publish while a live robot of the same name is
+//! there unless told to.
 
 use std::collections::{BTreeMap, BinaryHeap};
 use std::path::Path;

@@ -10,6 +10,8 @@
 //! kubi's own channels (state, command, gaze, head pose, mode, e-stop, camera info) are JSON
 //! with a JSON Schema (draft 2020-12), so Python or any other language reads them with nothing
 //! but a JSON parser. [`json_schema`] gives each schema.
+//!
+//! Must not: do I/O or encode messages (that is [`crate::encode`]); it only describes channels.
 
 use prost::Message as _;
 use prost_types::field_descriptor_proto::{Label, Type};

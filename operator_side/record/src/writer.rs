@@ -6,6 +6,9 @@
 //! MCAP's summary. The current chunk is closed and flushed to the OS at least every
 //! [`WriterOptions::flush_interval`], so a recorder killed mid-episode loses at most that much,
 //! and `kubi dataset repair` gets back every chunk written before.
+//!
+//! Must not: subscribe to or publish on Zenoh (the recorder feeds it), or decide where episodes
+//! start and stop.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -17,7 +20,9 @@ use kubi_protocol::messages::{
     EStop, EpisodeInfo, GazeSample, HeadPose, ModeRequest, Outcome, RobotState, StereoFrame,
     TeleopCommand,
 };
+use kubi_protocol::wire::DecodeError;
 use kubi_protocol::{Header, Message, PROTOCOL_VERSION, decode};
+use kubi_robot_model::RobotModel;
 use mcap::records::{MessageHeader, Metadata};
 
 use super::encode::{self, ChannelMessage};
@@ -61,6 +66,9 @@ pub struct EpisodeMeta {
     pub software_version: String,
     /// When the episode started, ns since the UNIX epoch.
     pub start_ns: u64,
+    /// The recorded robot's body: the neck, camera and arm mounting of `/tf`
+    /// ([`RobotModel::desk`] for the simulated robot).
+    pub model: RobotModel,
 }
 
 /// What a finished episode holds.
@@ -93,11 +101,22 @@ impl EpisodeSummary {
 }
 
 /// What became of one payload.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug)]
 pub enum Written {
     Ok,
     /// Not a valid message of the topic's kind (counted, not written).
-    Malformed(String),
+    Malformed(Malformed),
+}
+
+/// Why a payload was not written (it is counted as malformed).
+#[derive(Debug, thiserror::Error)]
+pub enum Malformed {
+    /// Not a valid wire message of the topic's kind.
+    #[error(transparent)]
+    Wire(#[from] DecodeError),
+    /// Decoded, but it cannot be laid out in the recording's channels.
+    #[error(transparent)]
+    Channel(#[from] encode::CodecError),
 }
 
 /// Writes one episode. Always end it with [`EpisodeWriter::finish`].
@@ -232,7 +251,7 @@ impl EpisodeWriter {
     ) -> Result<Written, RecordError> {
         match decode::<M>(payload) {
             Ok((header, msg)) => self.write_message(topic, &header, &msg, recv_ns),
-            Err(e) => Ok(Written::Malformed(e.to_string())),
+            Err(e) => Ok(Written::Malformed(e.into())),
         }
     }
 
@@ -244,9 +263,9 @@ impl EpisodeWriter {
         msg: &M,
         recv_ns: u64,
     ) -> Result<Written, RecordError> {
-        let parts = match msg.channel_messages(header) {
+        let parts = match msg.channel_messages(header, &self.meta.model) {
             Ok(p) => p,
-            Err(e) => return Ok(Written::Malformed(e.to_string())),
+            Err(e) => return Ok(Written::Malformed(e.into())),
         };
         for part in &parts {
             self.put(part, header, recv_ns)?;
@@ -361,8 +380,7 @@ fn add_channels(
             _ => {
                 let (name, s) = schema::json_schema(topic)
                     .ok_or_else(|| RecordError::Format(format!("no schema for {topic}")))?;
-                let data = serde_json::to_vec_pretty(&s)
-                    .map_err(|e| RecordError::Format(e.to_string()))?;
+                let data = serde_json::to_vec_pretty(&s)?;
                 mcap.add_schema(name, "jsonschema", &data)?
             }
         };
@@ -375,20 +393,33 @@ fn add_channels(
     Ok(channels)
 }
 
-/// A protocol message the writer knows how to lay out in channels.
+/// A protocol message the writer knows how to lay out in channels (`model`: the recorded
+/// robot's body, for what is drawn in its frames).
 pub trait Recordable: Message {
-    fn channel_messages(&self, header: &Header) -> Result<Vec<ChannelMessage>, encode::CodecError>;
+    fn channel_messages(
+        &self,
+        header: &Header,
+        model: &RobotModel,
+    ) -> Result<Vec<ChannelMessage>, encode::CodecError>;
 }
 
 impl Recordable for StereoFrame {
-    fn channel_messages(&self, header: &Header) -> Result<Vec<ChannelMessage>, encode::CodecError> {
+    fn channel_messages(
+        &self,
+        header: &Header,
+        _model: &RobotModel,
+    ) -> Result<Vec<ChannelMessage>, encode::CodecError> {
         Ok(encode::encode_frame(header, self)?.into())
     }
 }
 
 impl Recordable for RobotState {
-    fn channel_messages(&self, header: &Header) -> Result<Vec<ChannelMessage>, encode::CodecError> {
-        let (state, tf) = encode::encode_state(header, self)?;
+    fn channel_messages(
+        &self,
+        header: &Header,
+        model: &RobotModel,
+    ) -> Result<Vec<ChannelMessage>, encode::CodecError> {
+        let (state, tf) = encode::encode_state(header, self, model)?;
         Ok(std::iter::once(state).chain(tf).collect())
     }
 }
@@ -396,7 +427,11 @@ impl Recordable for RobotState {
 macro_rules! json_recordable {
     ($($t:ty => $topic:expr),* $(,)?) => {$(
         impl Recordable for $t {
-            fn channel_messages(&self, header: &Header) -> Result<Vec<ChannelMessage>, encode::CodecError> {
+            fn channel_messages(
+                &self,
+                header: &Header,
+                _model: &RobotModel,
+            ) -> Result<Vec<ChannelMessage>, encode::CodecError> {
                 Ok(vec![encode::encode_json($topic, header, self)?])
             }
         }
@@ -409,4 +444,82 @@ json_recordable! {
     HeadPose => topics::HEAD,
     ModeRequest => topics::MODE,
     EStop => topics::ESTOP,
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::reader::EpisodeReader;
+    use kubi_protocol::encode as to_wire;
+    use kubi_protocol::messages::NeckPose;
+    use kubi_protocol::rotation::Pose10;
+    use kubi_robot_model::scene;
+
+    fn state() -> RobotState {
+        RobotState {
+            joints: scene::HOME_Q,
+            ee_pose: Pose10::from_isometry(&scene::home_tcp(), 0.0).to_array(),
+            neck: NeckPose::new(0.2, 0.5),
+            ..Default::default()
+        }
+    }
+
+    /// The `/tf` messages of a file.
+    fn tf_of(path: &Path) -> Vec<schema::FrameTransforms> {
+        let mut out = Vec::new();
+        EpisodeReader::open(path)
+            .unwrap()
+            .raw(
+                |_| {},
+                |m| {
+                    if m.topic == topics::TF {
+                        out.push(encode::decode_transforms(m.data).unwrap());
+                    }
+                },
+            )
+            .unwrap();
+        out
+    }
+
+    #[test]
+    fn the_episode_s_robot_model_shapes_its_tf_and_bad_payloads_keep_their_cause() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut model = RobotModel::desk();
+        model.head.neck_pivot = [0.05, 0.02, 1.45];
+        let path = dir.path().join("ep.mcap");
+        let meta = EpisodeMeta {
+            robot: "unit".into(),
+            info: EpisodeInfo::default(),
+            software_version: "test".into(),
+            start_ns: 1,
+            model,
+        };
+        let mut w = EpisodeWriter::create(&path, meta, &WriterOptions::default()).unwrap();
+        let payload = to_wire(&state(), &Header::new::<RobotState>(1, 10, 11)).unwrap();
+        assert!(matches!(
+            w.write_payload(Topic::State, &payload, 12).unwrap(),
+            Written::Ok
+        ));
+        // A state's payload on the command key is not a command: the wire error is kept.
+        match w.write_payload(Topic::Command, &payload, 13).unwrap() {
+            Written::Malformed(m @ Malformed::Wire(_)) => {
+                assert!(!m.to_string().is_empty());
+            }
+            other => panic!("{other:?}"),
+        }
+        let s = w.finish(Outcome::Success, 20, [0; Topic::COUNT]).unwrap();
+        assert_eq!(s.messages[Topic::State.index()], 1);
+        assert_eq!(s.malformed[Topic::Command.index()], 1);
+
+        let tf = tf_of(&path);
+        assert_eq!(tf.len(), 1);
+        let neck = tf[0]
+            .transforms
+            .iter()
+            .find(|t| t.child_frame_id == schema::frames::NECK_BASE)
+            .unwrap();
+        let v = neck.translation.unwrap();
+        assert_eq!([v.x, v.y, v.z], model.head.neck_pivot);
+    }
 }
