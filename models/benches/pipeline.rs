@@ -5,7 +5,8 @@
 //!
 //! The graphs are made once by the venv's Python (`python -m kubi_train.make_test_models --full
 //! target/kubi-bench-models`, ~450 MB, needs `cargo xtask setup --train`); without torch the
-//! bench says so and exits 0. Both sides use the same intra-op thread count (default 2).
+//! bench fails (non-zero exit) and says what to run: a bench that measured nothing must not
+//! look like one that passed. Both sides use the same intra-op thread count (default 2).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -88,10 +89,10 @@ fn main() -> Result<()> {
         .context("workspace root")?
         .to_path_buf();
     let Some(py) = python(&root) else {
-        println!(
-            "bench pipeline: skipped: models/train/.venv has no torch (run `cargo xtask setup --train`)"
+        bail!(
+            "bench pipeline: nothing measured: models/train/.venv has no torch and onnxruntime \
+             (run `cargo xtask setup --train`)"
         );
-        return Ok(());
     };
     let train_dir = root.join("models/train");
     let models = root.join("target/kubi-bench-models");

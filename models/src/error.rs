@@ -1,17 +1,25 @@
 //! The crate's error type: every failure of loading or inference, typed (no panics on data).
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use crate::manifest::ManifestError;
+use crate::runtime::LibraryError;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
     #[error(transparent)]
     Manifest(#[from] ManifestError),
+    /// The ONNX Runtime library could not be opened. The reason is shared (`Arc`): the
+    /// process opens the library once and reports the same failure to every later caller.
     #[error(
         "ONNX Runtime library {path}: {reason} (run `cargo xtask setup`; ORT_DYLIB_PATH names it)"
     )]
-    RuntimeLibrary { path: PathBuf, reason: String },
+    RuntimeLibrary {
+        path: PathBuf,
+        #[source]
+        reason: Arc<LibraryError>,
+    },
     #[error("ONNX Runtime: {what}: {source}")]
     Runtime {
         what: String,

@@ -6,7 +6,7 @@
 //! implicit loading would panic instead).
 
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 use ort::environment::Environment;
 
@@ -15,7 +15,20 @@ use crate::error::ModelError;
 /// The variable naming the library (`libonnxruntime.so.1.31.1`).
 pub const ORT_DYLIB_ENV: &str = "ORT_DYLIB_PATH";
 
-static ENV: OnceLock<Result<Environment, (PathBuf, String)>> = OnceLock::new();
+/// Why the library could not be opened (the reason of [`ModelError::RuntimeLibrary`]).
+#[derive(Debug, thiserror::Error)]
+pub enum LibraryError {
+    #[error("not set")]
+    NotSet,
+    #[error("no such file")]
+    NoSuchFile,
+    #[error("{0}")]
+    Load(#[source] ort::LoadDynamicError),
+    #[error("creating the environment: {0}")]
+    Environment(#[source] ort::Error),
+}
+
+static ENV: OnceLock<Result<Environment, (PathBuf, Arc<LibraryError>)>> = OnceLock::new();
 
 /// The library path: `explicit`, else `$ORT_DYLIB_PATH`.
 pub fn library_path(explicit: Option<&Path>) -> Result<PathBuf, ModelError> {
@@ -26,7 +39,7 @@ pub fn library_path(explicit: Option<&Path>) -> Result<PathBuf, ModelError> {
             .map(PathBuf::from)
             .ok_or_else(|| ModelError::RuntimeLibrary {
                 path: PathBuf::from(format!("${ORT_DYLIB_ENV}")),
-                reason: "not set".into(),
+                reason: Arc::new(LibraryError::NotSet),
             }),
     }
 }
@@ -39,14 +52,15 @@ pub fn environment(explicit: Option<&Path>) -> Result<&'static Environment, Mode
         None => library_path(explicit)?,
     };
     let result = ENV.get_or_init(|| {
+        let failed = |e: LibraryError| (path.clone(), Arc::new(e));
         if !path.is_file() {
-            return Err((path.clone(), "no such file".into()));
+            return Err(failed(LibraryError::NoSuchFile));
         }
-        let builder = ort::init_from(&path).map_err(|e| (path.clone(), e.to_string()))?;
+        let builder = ort::init_from(&path).map_err(|e| failed(LibraryError::Load(e)))?;
         builder
             .with_name("kubi-models")
             .build()
-            .map_err(|e| (path.clone(), e.to_string()))
+            .map_err(|e| failed(LibraryError::Environment(e)))
     });
     result
         .as_ref()

@@ -60,9 +60,9 @@ pub enum ServerError {
     #[error("bad policy name: {0}")]
     Name(#[from] kubi_protocol::keys::NameError),
     #[error("no tokio runtime: start the server from within one ({0})")]
-    Runtime(String),
+    Runtime(#[source] tokio::runtime::TryCurrentError),
     #[error("spawning the inference thread: {0}")]
-    Thread(std::io::Error),
+    Thread(#[source] std::io::Error),
 }
 
 /// Why an observation got an error reply (the code leads the reply's text).
@@ -164,8 +164,7 @@ impl PolicyServer {
         opts: ServerOptions,
     ) -> Result<PolicyServer, ServerError> {
         let keys = PolicyKeys::new(name)?;
-        let handle = tokio::runtime::Handle::try_current()
-            .map_err(|e| ServerError::Runtime(e.to_string()))?;
+        let handle = tokio::runtime::Handle::try_current().map_err(ServerError::Runtime)?;
         let server: QueryServer<Observation, PolicyOutput> =
             link.serve(&keys.query(), QUEUE_CAPACITY).await?;
         let link_stats = server.stats().clone();

@@ -11,7 +11,8 @@
 use std::path::Path;
 use std::process::Command;
 
-use kubi_protocol::jpeg::{DEFAULT_QUALITY, DecodeLimits, JpegCodec, testimage};
+use kubi_protocol::jpeg::{DEFAULT_QUALITY, DecodeLimits, JpegCodec};
+use kubi_protocol::test_scene;
 
 #[test]
 fn the_server_decodes_the_stream_exactly_as_training_does() {
@@ -23,7 +24,7 @@ fn the_server_decodes_the_stream_exactly_as_training_does() {
     );
     let dir = tempfile::tempdir().unwrap();
     for (w, h) in [(448u32, 252u32), (1280, 720)] {
-        let rgb = testimage::desk_scene(w, h);
+        let rgb = test_scene::desk_scene(w, h);
         for q in [DEFAULT_QUALITY, 90] {
             let jpeg = JpegCodec::new(q).unwrap().encode_rgb(&rgb, w, h).unwrap();
             let zune = JpegCodec::decode_rgb(&jpeg, DecodeLimits::default()).unwrap();

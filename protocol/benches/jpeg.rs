@@ -18,7 +18,8 @@ use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use jpeg_encoder::{ChromaSubsamplingMethod, ColorType, Encoder, SamplingFactor};
-use kubi_protocol::jpeg::{DecodeLimits, JpegCodec, testimage};
+use kubi_protocol::jpeg::{DecodeLimits, JpegCodec};
+use kubi_protocol::test_scene;
 use turbojpeg::{Compressor, Decompressor, Image, PixelFormat, Subsamp};
 
 const W: u32 = 1280;
@@ -97,13 +98,13 @@ fn print_quality(left: &[u8], codec: &JpegCodec, d: &mut Decompressor) {
         println!(
             "{name:32} {:6} bytes  PSNR {:.2} dB (zune-jpeg decode)  {:.2} dB (turbo decode)",
             jpeg.len(),
-            testimage::psnr(left, &ours_decode(jpeg)),
-            testimage::psnr(left, &turbo_decode(d, jpeg)),
+            test_scene::psnr(left, &ours_decode(jpeg)),
+            test_scene::psnr(left, &turbo_decode(d, jpeg)),
         );
     }
     println!(
         "zune-jpeg vs libjpeg-turbo decode of the same file: PSNR {:.2} dB",
-        testimage::psnr(&ours_decode(&ours), &turbo_decode(d, &ours))
+        test_scene::psnr(&ours_decode(&ours), &turbo_decode(d, &ours))
     );
 }
 
@@ -180,7 +181,7 @@ fn print_interleaved(left: &[u8], right: &[u8], codec: JpegCodec, ours: &[u8], r
 }
 
 fn jpeg(c: &mut Criterion) {
-    let (left, right) = testimage::stereo_pair(W, H);
+    let (left, right) = test_scene::stereo_pair(W, H);
     let codec = JpegCodec::new(QUALITY).expect("quality");
     let mut compressor = turbo_compressor();
     let mut decompressor = Decompressor::new().expect("turbojpeg decompressor");

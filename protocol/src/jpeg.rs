@@ -36,7 +36,10 @@ pub const MAX_JPEG_DIMENSION: u32 = u16::MAX as u32;
 pub const MAX_ENCODE_DIMENSION: u32 = 65_500;
 
 /// Errors of the JPEG codec. Every failure on bad input is one of these, never a panic.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+///
+/// Not `Clone`/`PartialEq`: the library errors it carries as sources are neither; tests match
+/// on the variant.
+#[derive(Debug, thiserror::Error)]
 pub enum JpegError {
     /// Quality outside `1..=100`.
     #[error("JPEG quality must be in 1..=100, got {0}")]
@@ -79,12 +82,18 @@ pub enum JpegError {
     /// The input ends before the frame header, or the stream does not end with EOI `FF D9`.
     #[error("truncated JPEG: {0}")]
     Truncated(&'static str),
-    /// The encoder failed.
+    /// libjpeg-turbo failed to encode.
     #[error("JPEG encode failed: {0}")]
-    Encode(String),
-    /// The input is malformed or uses a feature the decoder does not support.
+    Encode(#[source] turbojpeg::Error),
+    /// The input is malformed (found by our own header checks, said in words).
     #[error("JPEG decode failed: {0}")]
     Decode(String),
+    /// zune-jpeg refused the input (malformed, or a feature it does not support).
+    #[error("JPEG decode failed: {0}")]
+    Zune(#[source] zune_jpeg::errors::DecodeErrors),
+    /// libjpeg-turbo refused the input ([`JpegCodec::decode_rgb_libjpeg`]).
+    #[error("JPEG decode failed: {0}")]
+    Turbo(#[source] turbojpeg::Error),
 }
 
 /// Limits applied to a JPEG's claimed size before decoding it.
@@ -159,13 +168,15 @@ impl Default for JpegCodec {
 
 /// `width * height * 3`, checking that both dimensions fit a JPEG and the product fits `usize`.
 fn rgb_len(width: u32, height: u32) -> Result<usize, JpegError> {
-    let bad = JpegError::BadDimensions { width, height };
+    let bad = || JpegError::BadDimensions { width, height };
     if width == 0 || height == 0 || width > MAX_JPEG_DIMENSION || height > MAX_JPEG_DIMENSION {
-        return Err(bad);
+        return Err(bad());
     }
-    let w = usize::try_from(width).map_err(|_| bad.clone())?;
-    let h = usize::try_from(height).map_err(|_| bad.clone())?;
-    w.checked_mul(h).and_then(|n| n.checked_mul(3)).ok_or(bad)
+    let w = usize::try_from(width).map_err(|_| bad())?;
+    let h = usize::try_from(height).map_err(|_| bad())?;
+    w.checked_mul(h)
+        .and_then(|n| n.checked_mul(3))
+        .ok_or_else(bad)
 }
 
 /// Checks an encoder input and returns its size as `usize`.
@@ -214,10 +225,9 @@ impl JpegCodec {
         width: usize,
         height: usize,
     ) -> Result<Vec<u8>, JpegError> {
-        let encode_error = |e: turbojpeg::Error| JpegError::Encode(e.to_string());
         // A fresh handle per call costs well under a microsecond (measured), against
         // milliseconds per frame, and keeps the codec `Copy` and free of shared state.
-        let mut compressor = Compressor::new().map_err(encode_error)?;
+        let mut compressor = Compressor::new().map_err(JpegError::Encode)?;
         compressor.set_quality(i32::from(self.quality));
         compressor.set_subsamp(Subsamp::Sub2x2);
         let image = Image {
@@ -228,7 +238,7 @@ impl JpegCodec {
             format: PixelFormat::RGB,
         };
         // turbojpeg asserts (panics) on an inconsistent image; check_rgb made it consistent.
-        compressor.compress_to_vec(image).map_err(encode_error)
+        compressor.compress_to_vec(image).map_err(JpegError::Encode)
     }
 
     /// Encodes the two eyes of a stereo frame (same size) and returns `(left, right)`.
@@ -277,7 +287,7 @@ impl JpegCodec {
             .set_strict_mode(true)
             .jpeg_set_out_colorspace(ColorSpace::RGB);
         let mut decoder = JpegDecoder::new_with_options(ZCursor::new(jpeg), options);
-        decoder.decode_headers().map_err(decode_error)?;
+        decoder.decode_headers().map_err(JpegError::Zune)?;
 
         let dims = decoder
             .dimensions()
@@ -298,7 +308,7 @@ impl JpegCodec {
             )));
         }
         let mut data = vec![0u8; out_len];
-        decoder.decode_into(&mut data).map_err(decode_error)?;
+        decoder.decode_into(&mut data).map_err(JpegError::Zune)?;
         if gray {
             data = data.iter().flat_map(|&l| [l, l, l]).collect();
         }
@@ -320,9 +330,8 @@ impl JpegCodec {
     /// parses them, behind the Rust header checks.
     pub fn decode_rgb_libjpeg(jpeg: &[u8], limits: DecodeLimits) -> Result<RgbImage, JpegError> {
         let (width, height, len) = checked_frame(jpeg, limits)?;
-        let err = |e: turbojpeg::Error| JpegError::Decode(e.to_string());
-        let mut d = turbojpeg::Decompressor::new().map_err(err)?;
-        let header = d.read_header(jpeg).map_err(err)?;
+        let mut d = turbojpeg::Decompressor::new().map_err(JpegError::Turbo)?;
+        let header = d.read_header(jpeg).map_err(JpegError::Turbo)?;
         let (w, h) = (width as usize, height as usize);
         if (header.width, header.height) != (w, h) {
             return Err(JpegError::Decode(format!(
@@ -338,7 +347,7 @@ impl JpegCodec {
             height: h,
             format: PixelFormat::RGB,
         };
-        d.decompress(jpeg, image).map_err(err)?;
+        d.decompress(jpeg, image).map_err(JpegError::Turbo)?;
         Ok(RgbImage {
             width,
             height,
@@ -358,10 +367,6 @@ fn checked_frame(jpeg: &[u8], limits: DecodeLimits) -> Result<(u32, u32, usize),
     Ok((width, height, rgb_len(width, height)?))
 }
 
-fn decode_error(e: zune_jpeg::errors::DecodeErrors) -> JpegError {
-    JpegError::Decode(e.to_string())
-}
-
 /// Width and height from a JPEG's frame header (SOF), without decoding or allocating.
 ///
 /// Walks the marker segments from SOI to the first SOF marker. Errors: [`JpegError::Empty`],
@@ -375,8 +380,8 @@ pub fn peek_dimensions(jpeg: &[u8]) -> Result<(u32, u32), JpegError> {
     if !jpeg.starts_with(&[0xFF, 0xD8]) {
         return Err(JpegError::NotJpeg);
     }
-    let truncated = JpegError::Truncated("input ends before the frame header");
-    let byte = |i: usize| jpeg.get(i).copied().ok_or_else(|| truncated.clone());
+    let truncated = || JpegError::Truncated("input ends before the frame header");
+    let byte = |i: usize| jpeg.get(i).copied().ok_or_else(truncated);
     let be16 = |i: usize| Ok::<_, JpegError>(u16::from_be_bytes([byte(i)?, byte(i + 1)?]));
 
     let mut i = 2;
@@ -428,286 +433,11 @@ pub fn peek_dimensions(jpeg: &[u8]) -> Result<(u32, u32), JpegError> {
     }
 }
 
-/// Deterministic synthetic camera images for tests and benches (not part of the API).
-///
-/// The scene is a procedurally drawn desk: a lit wall with a soft window patch, a wood-grain
-/// desk top in perspective, a folded blue woven cloth, a book with sharp edges and text-like
-/// marks, a shaded apple with a highlight, stem and soft shadow, and per-pixel sensor noise.
-/// It has the mix of smooth gradients, hard edges, fine texture and noise that camera
-/// frames have, so JPEG timings and sizes are representative (flat colour is unrealistically
-/// cheap, pure noise unrealistically expensive).
-#[doc(hidden)]
-pub mod testimage {
-    /// The desk scene as row-major RGB8, any size (layout scales with the image).
-    pub fn desk_scene(width: u32, height: u32) -> Vec<u8> {
-        render(width, height, 0.0, 1)
-    }
-
-    /// A stereo pair of the desk scene: the right eye sees each layer shifted by a
-    /// depth-dependent disparity (far wall least, apple most) and has its own sensor noise.
-    pub fn stereo_pair(width: u32, height: u32) -> (Vec<u8>, Vec<u8>) {
-        (render(width, height, 0.0, 1), render(width, height, 1.0, 2))
-    }
-
-    /// Peak signal-to-noise ratio in dB between two equally long 8-bit buffers
-    /// (`f64::INFINITY` when identical). Panics if the lengths differ: a test helper.
-    pub fn psnr(a: &[u8], b: &[u8]) -> f64 {
-        assert_eq!(a.len(), b.len(), "psnr: buffers differ in length");
-        let sse: f64 = a
-            .iter()
-            .zip(b)
-            .map(|(&x, &y)| {
-                let d = f64::from(x) - f64::from(y);
-                d * d
-            })
-            .sum();
-        if sse == 0.0 {
-            return f64::INFINITY;
-        }
-        let mse = sse / a.len() as f64;
-        10.0 * (255.0 * 255.0 / mse).log10()
-    }
-
-    fn hash(x: i32, y: i32, seed: u32) -> u32 {
-        let mut h = (x as u32).wrapping_mul(0x8da6_b343)
-            ^ (y as u32).wrapping_mul(0xd816_3841)
-            ^ seed.wrapping_mul(0xcb1a_b31f);
-        h ^= h >> 13;
-        h = h.wrapping_mul(0x5bd1_e995);
-        h ^= h >> 15;
-        h
-    }
-
-    fn unit(h: u32) -> f32 {
-        (h >> 8) as f32 / (1u32 << 24) as f32
-    }
-
-    /// Smooth value noise in `[0, 1]`.
-    fn value_noise(x: f32, y: f32, seed: u32) -> f32 {
-        let (xf, yf) = (x.floor(), y.floor());
-        let (xi, yi) = (xf as i32, yf as i32);
-        let smooth = |t: f32| t * t * (3.0 - 2.0 * t);
-        let (tx, ty) = (smooth(x - xf), smooth(y - yf));
-        let c = |dx, dy| unit(hash(xi + dx, yi + dy, seed));
-        let top = c(0, 0) + (c(1, 0) - c(0, 0)) * tx;
-        let bottom = c(0, 1) + (c(1, 1) - c(0, 1)) * tx;
-        top + (bottom - top) * ty
-    }
-
-    /// Fractal value noise in about `[0, 1]`.
-    fn fbm(x: f32, y: f32, seed: u32) -> f32 {
-        let (mut sum, mut amp, mut freq) = (0.0, 0.5, 1.0);
-        for octave in 0..4 {
-            sum += amp * value_noise(x * freq, y * freq, seed + octave);
-            amp *= 0.5;
-            freq *= 2.0;
-        }
-        sum / 0.9375
-    }
-
-    fn smoothstep(e0: f32, e1: f32, x: f32) -> f32 {
-        let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
-        t * t * (3.0 - 2.0 * t)
-    }
-
-    fn mix(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
-        [
-            a[0] + (b[0] - a[0]) * t,
-            a[1] + (b[1] - a[1]) * t,
-            a[2] + (b[2] - a[2]) * t,
-        ]
-    }
-
-    fn scale(c: [f32; 3], k: f32) -> [f32; 3] {
-        [c[0] * k, c[1] * k, c[2] * k]
-    }
-
-    const HORIZON: f32 = 0.42;
-
-    /// `eye` is 0 for the left camera and 1 for the right; `noise_seed` picks the sensor noise.
-    fn render(width: u32, height: u32, eye: f32, noise_seed: u32) -> Vec<u8> {
-        let mut out = Vec::with_capacity(width as usize * height as usize * 3);
-        let aspect = width as f32 / height.max(1) as f32;
-        for y in 0..height {
-            for x in 0..width {
-                // Pixel centres in [0, 1); `ax` is the x coordinate in height units.
-                let u = (x as f32 + 0.5) / width as f32;
-                let v = (y as f32 + 0.5) / height as f32;
-                let rgb = scene(u, v, aspect, eye, x, y);
-                let n = hash(x as i32, y as i32, 0x5eed ^ noise_seed);
-                for (c, &value) in rgb.iter().enumerate() {
-                    // Triangular sensor noise of about ±5 levels, independent per channel.
-                    let a = unit(n.rotate_left(8 * c as u32));
-                    let b = unit(n.rotate_left(8 * c as u32 + 4).wrapping_mul(0x9e37_79b9));
-                    let noisy = value + (a + b - 1.0) * 5.0;
-                    out.push(noisy.round().clamp(0.0, 255.0) as u8);
-                }
-            }
-        }
-        out
-    }
-
-    fn scene(u: f32, v: f32, aspect: f32, eye: f32, px: u32, py: u32) -> [f32; 3] {
-        if v < HORIZON {
-            wall(u + eye * 0.004, v, aspect)
-        } else {
-            desk_layer(u, v, aspect, eye, px, py)
-        }
-    }
-
-    fn wall(u: f32, v: f32, aspect: f32) -> [f32; 3] {
-        let top = [205.0, 196.0, 178.0];
-        let low = [150.0, 140.0, 124.0];
-        let mut c = mix(top, low, v / HORIZON);
-        // Plaster blotches.
-        let blotch = fbm(u * aspect * 5.0, v * 5.0, 11) - 0.5;
-        c = scale(c, 1.0 + blotch * 0.12);
-        // Soft window light patch.
-        let wx = smoothstep(0.12, 0.16, u) * (1.0 - smoothstep(0.34, 0.38, u));
-        let wy = smoothstep(0.04, 0.08, v) * (1.0 - smoothstep(0.30, 0.34, v));
-        c = mix(c, [240.0, 238.0, 228.0], wx * wy * 0.7);
-        // Window mullion: thin hard-edged dark bar.
-        if wx * wy > 0.5 && (u - 0.25).abs() < 0.003 {
-            c = scale(c, 0.55);
-        }
-        // Shadow under the desk edge.
-        scale(c, 1.0 - 0.25 * smoothstep(HORIZON - 0.05, HORIZON, v))
-    }
-
-    fn desk_layer(u: f32, v: f32, aspect: f32, eye: f32, px: u32, py: u32) -> [f32; 3] {
-        // Nearer rows (bottom) have larger disparity.
-        let depth_t = (v - HORIZON) / (1.0 - HORIZON);
-        let ud = u + eye * (0.008 + 0.02 * depth_t);
-        // Perspective-ish desk coordinates.
-        let z = 1.0 / (v - HORIZON + 0.08);
-        let (dx, dz) = ((ud - 0.5) * z * aspect, z);
-        let grain = fbm(dx * 0.6, dz * 3.0, 21);
-        let rings = (dx * 9.0 + grain * 7.0).sin() * 0.5 + 0.5;
-        let mut c = mix(
-            [118.0, 76.0, 44.0],
-            [168.0, 118.0, 72.0],
-            rings * 0.8 + grain * 0.2,
-        );
-        // Dark desk front edge line, a hard edge.
-        if (v - HORIZON).abs() < 0.006 {
-            c = [60.0, 40.0, 26.0];
-        }
-        // Lighting falls off towards the front.
-        c = scale(c, 1.05 - 0.25 * depth_t);
-
-        let ax = ud * aspect;
-        // Apple shadow on the desk (soft ellipse, offset down-right).
-        let (acx, acy, ar) = (0.55 * aspect, 0.66, 0.11);
-        let (sx, sy) = (
-            (ax - acx - 0.05) / (ar * 1.3),
-            (v - acy - 0.08) / (ar * 0.45),
-        );
-        let shadow = 1.0 - smoothstep(0.6, 1.1, (sx * sx + sy * sy).sqrt());
-        c = scale(c, 1.0 - 0.45 * shadow);
-
-        c = cloth(ud, v, aspect, px, py, c);
-        c = book(ud, v, aspect, c);
-        apple(u + eye * 0.035, v, aspect, acx, acy, ar, c)
-    }
-
-    fn cloth(u: f32, v: f32, aspect: f32, px: u32, py: u32, under: [f32; 3]) -> [f32; 3] {
-        // A skewed quadrilateral: x range shifts with v.
-        let left = 0.06 + (v - 0.55) * 0.15;
-        let right = 0.40 + (v - 0.55) * 0.25;
-        if !(0.55..=0.97).contains(&v) || u < left || u > right {
-            return under;
-        }
-        // Soft-ish edge mask (about one pixel of anti-aliasing at 720p).
-        let edge = smoothstep(0.0, 0.002, u - left)
-            * smoothstep(0.0, 0.002, right - u)
-            * smoothstep(0.0, 0.003, v - 0.55)
-            * smoothstep(0.0, 0.003, 0.97 - v);
-        let ax = u * aspect;
-        // Folds: low-frequency shading along a diagonal, perturbed by noise.
-        let fold = ((ax + v) * 28.0 + fbm(ax * 3.0, v * 3.0, 31) * 5.0).sin();
-        let shade = 0.78 + 0.22 * fold;
-        // Weave: alternating warp and weft every 2 px (in pixel space, like real fabric
-        // seen up close), slightly irregular.
-        let warp = ((px / 2) + (py / 2)) & 1 == 0;
-        let jitter = unit(hash(px as i32 / 2, py as i32 / 2, 41)) * 0.1;
-        let base = if warp {
-            [52.0, 78.0, 150.0]
-        } else {
-            [70.0, 98.0, 172.0]
-        };
-        let c = scale(base, shade * (0.95 + jitter));
-        mix(under, c, edge)
-    }
-
-    fn book(u: f32, v: f32, aspect: f32, under: [f32; 3]) -> [f32; 3] {
-        let (x0, x1, y0, y1) = (0.66, 0.90, 0.50, 0.64);
-        let spine = 0.025;
-        if u < x0 || u > x1 || v < y0 || v > y1 + spine {
-            return under;
-        }
-        if v > y1 {
-            // Front face of the pages: pale with thin horizontal lines.
-            let line = ((v - y1) * 900.0).sin() > 0.6;
-            return if line {
-                [190.0, 184.0, 170.0]
-            } else {
-                [228.0, 224.0, 212.0]
-            };
-        }
-        // Cover: deep red with a gradient, a title block of text-like marks.
-        let t = (u - x0) / (x1 - x0);
-        let mut c = mix([120.0, 22.0, 30.0], [160.0, 40.0, 44.0], t);
-        let (cx, cy) = ((u - x0) * aspect * 180.0, (v - y0) * 180.0);
-        let (col, row) = (cx.floor() as i32, cy.floor() as i32);
-        let in_block = (3..=22).contains(&col) && (4..=14).contains(&row) && row % 3 != 0;
-        // Four cells in five carry a mark (`is_multiple_of` is newer than the MSRV, 1.85).
-        let blank = hash(col, row, 51) % 5;
-        if in_block && blank != 0 {
-            let (fx, fy) = (cx - col as f32, cy - row as f32);
-            if fx > 0.15 && fx < 0.8 && fy > 0.1 && fy < 0.9 {
-                c = [236.0, 210.0, 120.0];
-            }
-        }
-        c
-    }
-
-    fn apple(u: f32, v: f32, aspect: f32, cx: f32, cy: f32, r: f32, under: [f32; 3]) -> [f32; 3] {
-        let ax = u * aspect;
-        let (dx, dy) = ((ax - cx) / r, (v - cy) / (r * 0.95));
-        let d = (dx * dx + dy * dy).sqrt();
-        // Stem: a short dark-brown slanted bar above the top.
-        let (sx, sy) = (dx - 0.08 - (dy + 1.0) * 0.3, dy + 1.05);
-        if sx.abs() < 0.05 && (-0.25..=0.1).contains(&sy) {
-            return [78.0, 52.0, 30.0];
-        }
-        if d > 1.0 {
-            return under;
-        }
-        // Lambert-ish shading from the top left, plus streaks and a specular highlight.
-        let nz = (1.0 - d * d).max(0.0).sqrt();
-        let light = (-0.45 * dx - 0.55 * dy + 0.7 * nz).max(0.0);
-        let streak = fbm(dx * 2.0, dy * 14.0, 61);
-        let base = mix([150.0, 18.0, 22.0], [205.0, 55.0, 35.0], streak);
-        let base = mix(
-            base,
-            [170.0, 150.0, 40.0],
-            smoothstep(0.55, 0.95, -dy * 0.6 + 0.2),
-        );
-        let mut c = scale(base, 0.25 + 0.85 * light);
-        let (hx, hy) = (dx + 0.35, dy + 0.4);
-        let spec = 1.0 - smoothstep(0.05, 0.2, (hx * hx + hy * hy).sqrt());
-        c = mix(c, [250.0, 245.0, 240.0], spec * 0.85);
-        // Anti-aliased rim.
-        let edge = smoothstep(0.0, 0.015, 1.0 - d);
-        mix(under, c, edge)
-    }
-}
-
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
-    use super::testimage::{desk_scene, psnr, stereo_pair};
     use super::*;
+    use crate::test_scene::{self, desk_scene, psnr, stereo_pair};
     use proptest::prelude::*;
 
     const W: u32 = 1280;
@@ -725,8 +455,11 @@ mod tests {
 
     #[test]
     fn quality_range() {
-        assert_eq!(JpegCodec::new(0), Err(JpegError::BadQuality(0)));
-        assert_eq!(JpegCodec::new(101), Err(JpegError::BadQuality(101)));
+        assert!(matches!(JpegCodec::new(0), Err(JpegError::BadQuality(0))));
+        assert!(matches!(
+            JpegCodec::new(101),
+            Err(JpegError::BadQuality(101))
+        ));
         assert_eq!(JpegCodec::new(1).unwrap().quality(), 1);
         assert_eq!(JpegCodec::new(100).unwrap().quality(), 100);
         assert_eq!(JpegCodec::default().quality(), 80);
@@ -737,22 +470,6 @@ mod tests {
                 max_height: 4096
             }
         );
-    }
-
-    #[test]
-    fn scene_is_deterministic_and_textured() {
-        let a = desk_scene(320, 180);
-        assert_eq!(a, desk_scene(320, 180));
-        assert_eq!(a.len(), 320 * 180 * 3);
-        // Not flat: many distinct values and a wide range in every channel.
-        for c in 0..3 {
-            let ch: Vec<u8> = a.iter().skip(c).step_by(3).copied().collect();
-            let (lo, hi) = (*ch.iter().min().unwrap(), *ch.iter().max().unwrap());
-            assert!(hi - lo > 150, "channel {c} range {lo}..{hi}");
-        }
-        let (l, r) = stereo_pair(320, 180);
-        assert_eq!(l, a);
-        assert_ne!(l, r);
     }
 
     #[test]
@@ -828,13 +545,12 @@ mod tests {
     fn wrong_buffer_length_and_bad_dimensions() {
         let codec = JpegCodec::default();
         let rgb = desk_scene(64, 48);
-        assert_eq!(
-            codec.encode_rgb(&rgb[..rgb.len() - 1], 64, 48),
-            Err(JpegError::BufferSize {
-                expected: 64 * 48 * 3,
-                got: 64 * 48 * 3 - 1
-            })
-        );
+        match codec.encode_rgb(&rgb[..rgb.len() - 1], 64, 48) {
+            Err(JpegError::BufferSize { expected, got }) => {
+                assert_eq!((expected, got), (64 * 48 * 3, 64 * 48 * 3 - 1));
+            }
+            other => panic!("{other:?}"),
+        }
         let mut long = rgb.clone();
         long.push(0);
         assert!(matches!(
@@ -885,13 +601,19 @@ mod tests {
     #[test]
     fn empty_and_garbage() {
         let lim = DecodeLimits::default();
-        assert_eq!(JpegCodec::decode_rgb(&[], lim), Err(JpegError::Empty));
-        assert_eq!(peek_dimensions(&[]), Err(JpegError::Empty));
-        assert_eq!(
+        assert!(matches!(
+            JpegCodec::decode_rgb(&[], lim),
+            Err(JpegError::Empty)
+        ));
+        assert!(matches!(peek_dimensions(&[]), Err(JpegError::Empty)));
+        assert!(matches!(
             JpegCodec::decode_rgb(b"GIF89a", lim),
             Err(JpegError::NotJpeg)
-        );
-        assert_eq!(JpegCodec::decode_rgb(&[0xFF], lim), Err(JpegError::NotJpeg));
+        ));
+        assert!(matches!(
+            JpegCodec::decode_rgb(&[0xFF], lim),
+            Err(JpegError::NotJpeg)
+        ));
         assert!(matches!(
             JpegCodec::decode_rgb(&[0xFF, 0xD8], lim),
             Err(JpegError::Truncated(_))
@@ -910,11 +632,11 @@ mod tests {
     fn libjpeg_decode_round_trips_and_refuses_what_decode_rgb_refuses() {
         let lim = DecodeLimits::default();
         let (w, h) = (64, 48);
-        let rgb = testimage::desk_scene(w, h);
+        let rgb = test_scene::desk_scene(w, h);
         let jpeg = JpegCodec::new(90).unwrap().encode_rgb(&rgb, w, h).unwrap();
         let a = JpegCodec::decode_rgb_libjpeg(&jpeg, lim).unwrap();
         assert_eq!((a.width, a.height), (w, h));
-        assert!(testimage::psnr(&rgb, &a.data) > 30.0);
+        assert!(test_scene::psnr(&rgb, &a.data) > 30.0);
         for bad in [&[][..], b"GIF89a", &[0xFF, 0xD8], &[0xFF, 0xD8, 0xFF, 0xD9]] {
             assert!(JpegCodec::decode_rgb_libjpeg(bad, lim).is_err(), "{bad:?}");
         }
@@ -944,12 +666,32 @@ mod tests {
             assert!(res.is_err(), "prefix of {n}/{} bytes decoded", jpeg.len());
             let peek = peek_dimensions(prefix);
             if n >= sof_end {
-                assert_eq!(peek, Ok((48, 32)), "prefix {n}");
+                assert!(matches!(peek, Ok((48, 32))), "prefix {n}");
             } else {
                 assert!(peek.is_err(), "prefix {n}: {peek:?}");
             }
         }
         assert!(JpegCodec::decode_rgb(&jpeg, DecodeLimits::default()).is_ok());
+    }
+
+    #[test]
+    fn decoder_errors_keep_the_library_error_as_source() {
+        use std::error::Error as _;
+        // A 12-bit frame header: our header walk accepts it, both decoders (8-bit) refuse it.
+        let mut jpeg = small_jpeg();
+        let sof = sof0_offset(&jpeg);
+        jpeg[sof + 2] = 12;
+        let lim = DecodeLimits::default();
+        let zune = JpegCodec::decode_rgb(&jpeg, lim).unwrap_err();
+        assert!(matches!(zune, JpegError::Zune(_)), "{zune:?}");
+        assert!(zune.source().is_some());
+        let turbo = JpegCodec::decode_rgb_libjpeg(&jpeg, lim).unwrap_err();
+        assert!(matches!(turbo, JpegError::Turbo(_)), "{turbo:?}");
+        let source = turbo.source().map(|s| s.to_string()).unwrap_or_default();
+        assert!(
+            turbo.to_string().ends_with(&source) && !source.is_empty(),
+            "{turbo}"
+        );
     }
 
     #[test]
@@ -959,8 +701,8 @@ mod tests {
         // SOF0: length(2) precision(1) height(2) width(2).
         jpeg[sof + 3..sof + 5].copy_from_slice(&60000u16.to_be_bytes());
         jpeg[sof + 5..sof + 7].copy_from_slice(&60000u16.to_be_bytes());
-        assert_eq!(peek_dimensions(&jpeg), Ok((60000, 60000)));
-        assert_eq!(
+        assert!(matches!(peek_dimensions(&jpeg), Ok((60000, 60000))));
+        assert!(matches!(
             JpegCodec::decode_rgb(&jpeg, DecodeLimits::default()),
             Err(JpegError::TooLarge {
                 width: 60000,
@@ -968,7 +710,7 @@ mod tests {
                 max_width: 4096,
                 max_height: 4096
             })
-        );
+        ));
         // Limits apply per axis, and to honest headers too.
         let small = small_jpeg();
         let tight = DecodeLimits {
@@ -991,13 +733,13 @@ mod tests {
         let mut jpeg = small_jpeg();
         let sof = sof0_offset(&jpeg);
         jpeg[sof + 3..sof + 5].copy_from_slice(&0u16.to_be_bytes());
-        assert_eq!(
+        assert!(matches!(
             peek_dimensions(&jpeg),
             Err(JpegError::BadDimensions {
                 width: 48,
                 height: 0
             })
-        );
+        ));
         assert!(JpegCodec::decode_rgb(&jpeg, DecodeLimits::default()).is_err());
     }
 
@@ -1065,12 +807,12 @@ mod tests {
     fn check_consistent(bytes: &[u8]) {
         if let Ok(img) = JpegCodec::decode_rgb(bytes, FUZZ_LIMITS) {
             assert_eq!(img.data.len(), img.width as usize * img.height as usize * 3);
-            assert_eq!(peek_dimensions(bytes), Ok((img.width, img.height)));
+            assert_eq!(peek_dimensions(bytes).ok(), Some((img.width, img.height)));
         }
         // The server's libjpeg-turbo path on the same bytes: an error or a consistent image.
         if let Ok(img) = JpegCodec::decode_rgb_libjpeg(bytes, FUZZ_LIMITS) {
             assert_eq!(img.data.len(), img.width as usize * img.height as usize * 3);
-            assert_eq!(peek_dimensions(bytes), Ok((img.width, img.height)));
+            assert_eq!(peek_dimensions(bytes).ok(), Some((img.width, img.height)));
         }
     }
 

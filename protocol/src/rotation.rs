@@ -4,7 +4,8 @@
 //! Layouts (fixed by the model contract, see `docs/protocol.md`):
 //! - **6-D rotation**: the first two *columns* of the rotation matrix, `[r00, r10, r20, r01, r11, r21]`.
 //! - **10-D pose**: `[x, y, z, r00, r10, r20, r01, r11, r21, gripper]`, position in metres in the
-//!   robot base frame, gripper 0 (open) … 1 (closed).
+//!   world frame (`geometry`'s world / robot base, not the UR5's own DH base, which the robot
+//!   model places in it), gripper 0 (open) … 1 (closed).
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 

@@ -1,7 +1,8 @@
 //! Structural checks shared by the message types.
 
-/// Why a message is not acceptable as data (independent of hardware limits).
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+/// Why a message is not acceptable as data (independent of hardware limits). (Not `Clone` or
+/// `PartialEq`: a JPEG error it carries as a source is neither.)
+#[derive(Debug, thiserror::Error)]
 pub enum ValidationError {
     #[error("{field} is not finite ({value})")]
     NonFinite { field: &'static str, value: f64 },
@@ -21,6 +22,12 @@ pub enum ValidationError {
     },
     #[error("{0}")]
     Inconsistent(String),
+    #[error("{field} is not a readable JPEG: {source}")]
+    Jpeg {
+        field: &'static str,
+        #[source]
+        source: crate::jpeg::JpegError,
+    },
 }
 
 /// Check that every value is finite.

@@ -209,8 +209,9 @@ impl DropReason {
     }
 }
 
-/// Why a payload could not be decoded.
-#[derive(Debug, thiserror::Error, PartialEq)]
+/// Why a payload could not be decoded. (Not `PartialEq`: bincode's error it carries as a source
+/// is not; match on the variant, or compare [`DecodeError::reason`].)
+#[derive(Debug, thiserror::Error)]
 pub enum DecodeError {
     #[error("truncated message: {len} bytes, need {need}")]
     Truncated { len: usize, need: usize },
@@ -232,8 +233,12 @@ pub enum DecodeError {
     BadFlags(u8),
     #[error("{0} bytes after the end of the body")]
     TrailingBytes(usize),
-    #[error("malformed {kind} body: {detail}")]
-    Malformed { kind: MessageKind, detail: String },
+    #[error("malformed {kind} body: {source}")]
+    Malformed {
+        kind: MessageKind,
+        #[source]
+        source: bincode::error::DecodeError,
+    },
     #[error("invalid {kind} message: {source}")]
     Invalid {
         kind: MessageKind,
@@ -274,8 +279,12 @@ pub enum EncodeError {
         len: usize,
         max: usize,
     },
-    #[error("bincode failed on a {kind} message: {detail}")]
-    Serialize { kind: MessageKind, detail: String },
+    #[error("bincode failed on a {kind} message: {source}")]
+    Serialize {
+        kind: MessageKind,
+        #[source]
+        source: bincode::error::EncodeError,
+    },
 }
 
 /// Validate and encode `msg` with `header` into a fresh buffer.
@@ -284,11 +293,12 @@ pub fn encode<M: Message>(msg: &M, header: &Header) -> Result<Vec<u8>, EncodeErr
         kind: M::KIND,
         source,
     })?;
-    let body =
-        bincode::serde::encode_to_vec(msg, wire_config()).map_err(|e| EncodeError::Serialize {
+    let body = bincode::serde::encode_to_vec(msg, wire_config()).map_err(|source| {
+        EncodeError::Serialize {
             kind: M::KIND,
-            detail: e.to_string(),
-        })?;
+            source,
+        }
+    })?;
     if body.len() > M::MAX_BODY {
         return Err(EncodeError::Oversized {
             kind: M::KIND,
@@ -394,10 +404,10 @@ pub fn decode<M: Message>(bytes: &[u8]) -> Result<(Header, M), DecodeError> {
         return Err(DecodeError::TrailingBytes(body.len() - body_len));
     }
     let (msg, used): (M, usize) =
-        bincode::serde::decode_from_slice(body, wire_config()).map_err(|e| {
+        bincode::serde::decode_from_slice(body, wire_config()).map_err(|source| {
             DecodeError::Malformed {
                 kind: M::KIND,
-                detail: e.to_string(),
+                source,
             }
         })?;
     if used != body_len {

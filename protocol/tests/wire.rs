@@ -150,10 +150,10 @@ fn every_truncation_is_a_typed_error() {
 fn trailing_bytes_are_rejected() {
     let mut bytes = good_state_bytes();
     bytes.push(0);
-    assert_eq!(
+    assert!(matches!(
         decode::<RobotState>(&bytes).unwrap_err(),
         kubi_protocol::DecodeError::TrailingBytes(1)
-    );
+    ));
     // A body_len that under-claims the real body is caught too.
     let mut bytes = good_state_bytes();
     let n = u32::from_le_bytes([bytes[32], bytes[33], bytes[34], bytes[35]]) - 1;
@@ -173,28 +173,24 @@ fn wrong_magic_version_kind_flags() {
     );
     let mut b = good.clone();
     b[4..6].copy_from_slice(&(PROTOCOL_VERSION + 1).to_le_bytes());
-    assert_eq!(
+    assert!(matches!(
         decode::<RobotState>(&b).unwrap_err(),
-        kubi_protocol::DecodeError::WrongVersion {
-            got: PROTOCOL_VERSION + 1,
-            supported: PROTOCOL_VERSION
-        }
-    );
+        kubi_protocol::DecodeError::WrongVersion { got, supported }
+            if got == PROTOCOL_VERSION + 1 && supported == PROTOCOL_VERSION
+    ));
     let mut b = good.clone();
     b[6] = MessageKind::TeleopCommand as u8;
-    assert_eq!(
+    assert!(matches!(
         decode::<RobotState>(&b).unwrap_err(),
-        kubi_protocol::DecodeError::WrongKind {
-            expected: MessageKind::RobotState,
-            got: MessageKind::TeleopCommand as u8
-        }
-    );
+        kubi_protocol::DecodeError::WrongKind { expected: MessageKind::RobotState, got }
+            if got == MessageKind::TeleopCommand as u8
+    ));
     let mut b = good.clone();
     b[6] = 200;
-    assert_eq!(
+    assert!(matches!(
         decode::<RobotState>(&b).unwrap_err(),
         kubi_protocol::DecodeError::UnknownKind(200)
-    );
+    ));
     let mut b = good;
     b[7] = 1;
     assert_eq!(
@@ -251,10 +247,11 @@ fn huge_claimed_vector_length_does_not_allocate() {
     b.extend_from_slice(&[0u8; 24]);
     b.extend_from_slice(&(body.len() as u32).to_le_bytes());
     b.extend_from_slice(&body);
-    assert_eq!(
-        decode::<PolicyOutput>(&b).unwrap_err().reason(),
-        DropReason::Malformed
-    );
+    let err = decode::<PolicyOutput>(&b).unwrap_err();
+    assert_eq!(err.reason(), DropReason::Malformed);
+    // bincode's own error is kept as the source, not flattened into text.
+    let source = std::error::Error::source(&err).expect("bincode's error as the source");
+    assert!(err.to_string().ends_with(&source.to_string()), "{err}");
 }
 
 #[test]
@@ -291,7 +288,14 @@ fn frame_whose_jpeg_disagrees_with_its_size_is_invalid() {
     ));
     let mut f = frame(64, 48);
     f.right_jpeg = vec![1, 2, 3, 4, 5];
-    assert!(f.validate().is_err());
+    // The JPEG error is kept as the source, with the field it was found in.
+    match f.validate() {
+        Err(kubi_protocol::validate::ValidationError::Jpeg { field, source }) => {
+            assert_eq!(field, "right_jpeg");
+            assert!(matches!(source, kubi_protocol::jpeg::JpegError::NotJpeg));
+        }
+        other => panic!("{other:?}"),
+    }
 }
 
 #[test]

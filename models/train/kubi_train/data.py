@@ -11,8 +11,9 @@ field           shape/dtype  meaning
 =============== ============ ===========================================================
 ``left/right``  [T,H,W,3] u8 the rectified eye images, RGB, as received (any array-like
                              with ``__getitem__``, e.g. a lazy decoder or a memmap)
-``ee_pose``     [T,10] f32   measured end-effector pose at capture: x, y, z (m, robot
-                             base frame), first two rotation-matrix columns, gripper 0..1
+``ee_pose``     [T,10] f32   measured end-effector pose at capture: x, y, z (m, world
+                             frame, as ``RobotState.ee_pose``), first two rotation-matrix
+                             columns, gripper 0..1
 ``gaze``        [T,4] f32    operator's gaze in each eye's image, ``[xl, yl, xr, yr]`` px
 ``gaze_valid``  [T] bool     whether the eye tracker had a fix (invalid: no gaze loss)
 ``neck``        [T,2] f32    neck yaw, pitch (rad, pitch positive down) at capture

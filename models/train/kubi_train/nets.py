@@ -16,7 +16,8 @@ pixels beyond integer crops.
 Backbones: ``resnet18`` (torchvision, ``weights=None``; a torchvision state-dict file can be
 loaded), ``vit_s14`` (DINOv2 ViT-S/14 shape, random init; DINOv2's own state dict loads, with
 its position embedding resized), and the small ``tiny_cnn`` / ``tiny_vit`` that train on a CPU in
-seconds. Nothing downloads.
+seconds. Weights files load strictly: missing, unexpected or misshapen keys raise
+``WeightsError`` naming them. Nothing downloads.
 """
 
 from __future__ import annotations
@@ -56,6 +57,43 @@ class ImageIn(nn.Module):
         return (x - self.mean) / self.std
 
 
+class WeightsError(ValueError):
+    """A backbone weights file that does not fit the backbone: which file, which keys."""
+
+
+def _read_state_dict(path: str) -> dict:
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(state, dict):
+        raise WeightsError(f"{path}: not a state dict (a {type(state).__name__})")
+    return state
+
+
+def _some(keys: list[str], n: int = 8) -> str:
+    shown = ", ".join(keys[:n])
+    return shown + (f", … ({len(keys) - n} more)" if len(keys) > n else "")
+
+
+def load_weights(module: nn.Module, state: dict, path: str, what: str) -> None:
+    """Load ``state`` into ``module``; every parameter and buffer of the module must come from
+    the file and every tensor of the file must be one of them, with its shape. Otherwise raise
+    :class:`WeightsError` naming the file and the keys: a wrong file must never load nothing,
+    or half, in silence. (PyTorch's own leniency stays: an old BatchNorm file without
+    ``num_batches_tracked`` loads.)"""
+    try:
+        result = module.load_state_dict(state, strict=False)
+    except RuntimeError as e:  # shape mismatches raise even when not strict
+        raise WeightsError(f"{path} does not fit the {what}: {e}") from e
+    problems = []
+    if result.missing_keys:
+        problems.append(f"{len(result.missing_keys)} missing keys: {_some(result.missing_keys)}")
+    if result.unexpected_keys:
+        problems.append(
+            f"{len(result.unexpected_keys)} unexpected keys: {_some(result.unexpected_keys)}"
+        )
+    if problems:
+        raise WeightsError(f"{path} is not a {what} state dict: " + "; ".join(problems))
+
+
 # --- backbones: [B, 3, 224, 224] normalised → feature map [B, C, h, w] or tokens [B, N, C] ---
 
 
@@ -70,8 +108,7 @@ class ResNet18(nn.Module):
 
         net = torchvision.models.resnet18(weights=None)
         if weights:
-            state = torch.load(weights, map_location="cpu", weights_only=True)
-            net.load_state_dict(state, strict=False)
+            load_weights(net, _read_state_dict(weights), weights, "torchvision ResNet18")
         self.body = nn.Sequential(*list(net.children())[:-2])
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -198,8 +235,9 @@ class ViT(nn.Module):
 
 
 def load_dinov2(vit: ViT, path: str) -> None:
-    """Load a DINOv2 state dict, resizing its position embedding to this ViT's grid."""
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    """Load a DINOv2 state dict, resizing its position embedding to this ViT's grid. Strict
+    (:func:`load_weights`): a file of another shape or naming raises :class:`WeightsError`."""
+    state = _read_state_dict(path)
     pos = state.get("pos_embed")
     if pos is not None and pos.shape != vit.pos_embed.shape:
         cls, grid = pos[:, :1], pos[:, 1:]
@@ -208,7 +246,7 @@ def load_dinov2(vit: ViT, path: str) -> None:
         grid = grid.reshape(1, old, old, -1).permute(0, 3, 1, 2)
         grid = F.interpolate(grid, size=(new, new), mode="bicubic", align_corners=False)
         state["pos_embed"] = torch.cat([cls, grid.permute(0, 2, 3, 1).reshape(1, new * new, -1)], 1)
-    vit.load_state_dict(state, strict=False)
+    load_weights(vit, state, path, "DINOv2 ViT")
 
 
 def vit_backbone(name: str, weights: str | None = None) -> ViT:

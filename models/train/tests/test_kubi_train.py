@@ -171,5 +171,67 @@ class RecordingMath(unittest.TestCase):
                 recording.RecordingDataset([f"{d}/missing"])
 
 
+class BackboneWeights(unittest.TestCase):
+    """A weights file loads whole or not at all, and the error names the file and the keys."""
+
+    def test_a_matching_file_loads_every_tensor(self):
+        import torch
+        import torchvision
+
+        from kubi_train import nets
+
+        src = torchvision.models.resnet18(weights=None)
+        vit = nets.ViT(dim=32, depth=1, heads=2, mlp_ratio=2.0)
+        with tempfile.TemporaryDirectory() as d:
+            torch.save(src.state_dict(), f"{d}/resnet18.pth")
+            torch.save(vit.state_dict(), f"{d}/vit.pth")
+            net = nets.ResNet18(f"{d}/resnet18.pth")
+            got = nets.vit_backbone("tiny_vit", f"{d}/vit.pth")
+        torch.testing.assert_close(net.body[0].weight, src.conv1.weight)
+        torch.testing.assert_close(net.body[7][1].conv2.weight, src.layer4[1].conv2.weight)
+        for k, v in vit.state_dict().items():
+            torch.testing.assert_close(got.state_dict()[k], v, msg=k)
+
+    def test_a_wrong_file_fails_and_says_which_keys(self):
+        import torch
+        import torchvision
+
+        from kubi_train import nets
+
+        with tempfile.TemporaryDirectory() as d:
+            tiny = f"{d}/tiny_cnn.pth"
+            torch.save(nets.TinyCNN().state_dict(), tiny)
+            with self.assertRaises(nets.WeightsError) as e:
+                nets.ResNet18(tiny)
+            msg = str(e.exception)
+            self.assertIn("tiny_cnn.pth", msg)
+            self.assertIn("missing keys: conv1.weight, bn1.weight", msg)
+            self.assertIn("8 unexpected keys: body.0.weight, body.0.bias", msg)
+
+            # Right names, one tensor left out: still refused, naming the one.
+            partial = torchvision.models.resnet18(weights=None).state_dict()
+            del partial["fc.weight"]
+            torch.save(partial, f"{d}/partial.pth")
+            with self.assertRaises(nets.WeightsError) as e:
+                nets.ResNet18(f"{d}/partial.pth")
+            self.assertIn("1 missing keys: fc.weight", str(e.exception))
+
+            # A ResNet file as ViT weights, a ViT of another width, and not a state dict.
+            resnet = f"{d}/resnet18.pth"
+            torch.save(torchvision.models.resnet18(weights=None).state_dict(), resnet)
+            with self.assertRaises(nets.WeightsError) as e:
+                nets.vit_backbone("tiny_vit", resnet)
+            self.assertIn("unexpected keys", str(e.exception))
+            wide = f"{d}/wide_vit.pth"
+            torch.save(nets.ViT(dim=64, depth=1, heads=2, mlp_ratio=2.0).state_dict(), wide)
+            with self.assertRaises(nets.WeightsError) as e:
+                nets.vit_backbone("tiny_vit", wide)
+            self.assertIn("size mismatch", str(e.exception))
+            torch.save([1, 2, 3], f"{d}/list.pth")
+            with self.assertRaises(nets.WeightsError) as e:
+                nets.ResNet18(f"{d}/list.pth")
+            self.assertIn("not a state dict", str(e.exception))
+
+
 if __name__ == "__main__":
     unittest.main()

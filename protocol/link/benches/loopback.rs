@@ -11,13 +11,14 @@ use std::time::{Duration, Instant};
 
 use kubi_link::{Delivery, Link, LinkConfig, qos_of};
 use kubi_protocol::camera::Intrinsics;
-use kubi_protocol::jpeg::{JpegCodec, testimage};
+use kubi_protocol::jpeg::JpegCodec;
+use kubi_protocol::test_scene;
 use kubi_protocol::time::now_ns;
 use kubi_protocol::{Header, NeckPose, StereoFrame, encode};
 
 fn frame() -> StereoFrame {
     let (w, h) = (1280, 720);
-    let (l, r) = testimage::stereo_pair(w, h);
+    let (l, r) = test_scene::stereo_pair(w, h);
     let (lj, rj) = JpegCodec::default().encode_stereo(&l, &r, w, h).unwrap();
     StereoFrame {
         width: w,

@@ -55,7 +55,11 @@ impl LinkConfig {
         };
         let set = |c: &mut zenoh::Config, key: &str, value: String| {
             c.insert_json5(key, &value)
-                .map_err(|e| LinkError::Config(format!("{key} = {value}: {e}")))
+                .map_err(|source| LinkError::ConfigValue {
+                    key: key.to_owned(),
+                    value,
+                    source,
+                })
         };
         for e in self.listen.iter().chain(&self.connect) {
             check_endpoint(e)?;

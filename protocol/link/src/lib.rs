@@ -31,20 +31,24 @@ use zenoh::qos::{CongestionControl, Priority};
 /// Errors of the link.
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
+    /// A configuration kubi refuses before Zenoh sees it (e.g. an endpoint without a protocol).
     #[error("bad link configuration: {0}")]
     Config(String),
+    /// Zenoh refused one configuration value.
+    #[error("bad link configuration: {key} = {value}: {source}")]
+    ConfigValue {
+        key: String,
+        value: String,
+        #[source]
+        source: zenoh::Error,
+    },
+    /// A Zenoh operation failed (open, declare, put, query, close).
     #[error("zenoh: {0}")]
-    Zenoh(String),
+    Zenoh(#[source] zenoh::Error),
     #[error(transparent)]
     Encode(#[from] kubi_protocol::EncodeError),
     #[error(transparent)]
     Name(#[from] kubi_protocol::keys::NameError),
-}
-
-impl LinkError {
-    pub(crate) fn zenoh(e: impl std::fmt::Display) -> Self {
-        LinkError::Zenoh(e.to_string())
-    }
 }
 
 /// The Zenoh settings for a protocol QoS class.
@@ -86,7 +90,7 @@ impl Link {
     /// Open a session with `config`.
     pub async fn open(config: &LinkConfig) -> Result<Link, LinkError> {
         let zc = config.to_zenoh()?;
-        let session = zenoh::open(zc).await.map_err(LinkError::zenoh)?;
+        let session = zenoh::open(zc).await.map_err(LinkError::Zenoh)?;
         Ok(Link { session })
     }
 
@@ -184,7 +188,7 @@ impl Link {
             .liveliness()
             .declare_token(key.to_owned())
             .await
-            .map_err(LinkError::zenoh)
+            .map_err(LinkError::Zenoh)
     }
 
     /// The liveliness tokens currently alive under `key_expr`.
@@ -195,7 +199,7 @@ impl Link {
             .get(key_expr.to_owned())
             .timeout(timeout)
             .await
-            .map_err(LinkError::zenoh)?;
+            .map_err(LinkError::Zenoh)?;
         let mut keys = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
             if let Ok(sample) = reply.result() {
@@ -209,6 +213,6 @@ impl Link {
 
     /// Close the session (undeclares everything it holds).
     pub async fn close(self) -> Result<(), LinkError> {
-        self.session.close().await.map_err(LinkError::zenoh)
+        self.session.close().await.map_err(LinkError::Zenoh)
     }
 }

@@ -30,7 +30,7 @@ impl<M: Message> Publisher<M> {
             .priority(q.priority)
             .express(q.express)
             .await
-            .map_err(LinkError::zenoh)?;
+            .map_err(LinkError::Zenoh)?;
         Ok(Publisher {
             inner,
             seq: AtomicU64::new(0),
@@ -94,7 +94,7 @@ impl<M: Message> Publisher<M> {
             }
             Err(e) => {
                 self.stats.transport_errors.fetch_add(1, Ordering::Relaxed);
-                Err(LinkError::zenoh(e))
+                Err(LinkError::Zenoh(e))
             }
         }
     }
@@ -127,7 +127,7 @@ impl<M: Message> Publisher<M> {
             .inner
             .matching_status()
             .await
-            .map_err(LinkError::zenoh)?
+            .map_err(LinkError::Zenoh)?
             .matching())
     }
 
@@ -237,7 +237,7 @@ impl<M: Message> Subscriber<M> {
                 }
             })
             .await
-            .map_err(LinkError::zenoh)?;
+            .map_err(LinkError::Zenoh)?;
         Ok(Subscriber {
             _inner: inner,
             rx,
@@ -310,7 +310,7 @@ impl RawSubscriber {
                 })
             })
             .await
-            .map_err(LinkError::zenoh)?;
+            .map_err(LinkError::Zenoh)?;
         Ok(RawSubscriber {
             _inner: inner,
             key: key.to_owned(),

@@ -42,7 +42,7 @@ impl<Req: Message, Rep: Message> IncomingQuery<Req, Rep> {
         self.query
             .reply(self.query.key_expr().clone(), bytes)
             .await
-            .map_err(LinkError::zenoh)
+            .map_err(LinkError::Zenoh)
     }
 
     /// Answer with an error text (e.g. the model failed).
@@ -50,7 +50,7 @@ impl<Req: Message, Rep: Message> IncomingQuery<Req, Rep> {
         self.query
             .reply_err(message.to_owned())
             .await
-            .map_err(LinkError::zenoh)
+            .map_err(LinkError::Zenoh)
     }
 }
 
@@ -115,7 +115,7 @@ impl<Req: Message, Rep: Message> QueryServer<Req, Rep> {
                 }
             })
             .await
-            .map_err(LinkError::zenoh)?;
+            .map_err(LinkError::Zenoh)?;
         Ok(QueryServer {
             _inner: inner,
             rx,
@@ -160,7 +160,7 @@ pub(crate) async fn query<Req: Message, Rep: Message>(
         .express(q.express)
         .timeout(timeout)
         .await
-        .map_err(LinkError::zenoh)?;
+        .map_err(LinkError::Zenoh)?;
     let mut last_err = None;
     while let Ok(reply) = replies.recv_async().await {
         match reply.result() {

@@ -203,7 +203,7 @@ async fn frames_travel_with_their_neck_pose() {
         .unwrap();
     let publisher = a.publisher::<StereoFrame>(&key).await.unwrap();
     let (w, h) = (320, 180);
-    let (l, r) = jpeg::testimage::stereo_pair(w, h);
+    let (l, r) = kubi_protocol::test_scene::stereo_pair(w, h);
     let (lj, rj) = JpegCodec::default().encode_stereo(&l, &r, w, h).unwrap();
     let frame = StereoFrame {
         width: w,
@@ -403,4 +403,25 @@ async fn raw_subscription_sees_every_payload_and_matching_is_reported() {
     drop(sub);
     a.close().await.unwrap();
     b.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_put_on_a_closed_session_fails_with_zenohs_error_as_source() {
+    let link = Link::loopback().await.unwrap();
+    let publisher = link
+        .publisher::<RobotState>(&RobotKeys::new("closed").unwrap().state())
+        .await
+        .unwrap();
+    link.close().await.unwrap();
+    let err = publisher.put(&state(1)).await.unwrap_err();
+    assert!(matches!(err, kubi_link::LinkError::Zenoh(_)), "{err:?}");
+    let source = std::error::Error::source(&err).expect("zenoh's error kept as the source");
+    assert_eq!(err.to_string(), format!("zenoh: {source}"));
+    assert_eq!(
+        publisher
+            .stats()
+            .transport_errors
+            .load(std::sync::atomic::Ordering::Relaxed),
+        1
+    );
 }

@@ -64,9 +64,8 @@ impl Message for StereoFrame {
             ("right_jpeg", &self.right_jpeg),
         ] {
             length(field, data.len(), 4, Self::MAX_BODY)?;
-            let (w, h) = jpeg::peek_dimensions(data).map_err(|e| {
-                ValidationError::Inconsistent(format!("{field} is not a readable JPEG: {e}"))
-            })?;
+            let (w, h) = jpeg::peek_dimensions(data)
+                .map_err(|source| ValidationError::Jpeg { field, source })?;
             if (w, h) != (self.width, self.height) {
                 return Err(ValidationError::Inconsistent(format!(
                     "{field} is {w}×{h}, frame says {}×{}",
