@@ -23,7 +23,6 @@ use kubi_protocol::jpeg::JpegCodec;
 use kubi_protocol::keys::RobotKeys;
 use kubi_protocol::messages::*;
 use kubi_protocol::test_scene;
-use kubi_protocol::time::now_ns;
 use kubi_record::{
     self as record, EpisodeReader, Recorded, Recorder, RecorderConfig, RecorderReport,
     ReplayConfig, Topic, schema::topics,
@@ -236,26 +235,20 @@ async fn a_teleoperation_episode_is_recorded_whole_and_replays_into_the_same_epi
     .await;
 
     // A few seconds of simulated teleoperation (the task need not finish).
-    let sim = kubi_robot::sim::Sim::load(now_ns()).unwrap();
-    sim.world().set_apple(apple);
     let rcfg = kubi_robot::config::RobotConfig {
         robot: robot.to_owned(),
         width: 160,
         height: 90,
         ..Default::default()
     };
-    let agent = kubi_robot::agent::start(
-        rcfg.agent(scene::DESK_TOP_Z, scene::task_limits().unwrap()),
-        &robot_link,
-        sim.hardware(kubi_robot::sim::SimCameraConfig {
-            width: 160,
-            height: 90,
-        }),
-    )
-    .await
-    .unwrap();
+    let setup = kubi_robot::sim::SimSetup::desk(&rcfg)
+        .unwrap()
+        .with_apple(apple);
+    let agent = kubi_robot::sim::SimRobot::start(&robot_link, setup)
+        .await
+        .unwrap();
     let sent = teleoperate(&operator_link, &keys, Duration::from_secs(5)).await;
-    let stats = agent.stats.clone();
+    let stats = agent.stats().clone();
     use std::sync::atomic::Ordering::Relaxed;
     agent.stop().unwrap();
     let frames = stats.frames_published.load(Relaxed);
