@@ -229,6 +229,9 @@ fn test(layout: &Layout, no_lint: bool, train: bool, extra: &[String]) -> Result
                 cmd.arg("--workspace");
             }
             cmd.args(extra);
+            // The recorder's Python cross-check must run here (the venv was just built): a
+            // caller's KUBI_SKIP_PYTHON cannot turn it into a skip.
+            cmd.env_remove("KUBI_SKIP_PYTHON");
             match std::env::var("RUST_TEST_THREADS") {
                 Ok(n) => println!("(RUST_TEST_THREADS={n}, from the caller)"),
                 Err(_) => {
