@@ -6,8 +6,8 @@
 //!   OpenXR swapchain in `xr` with feature `openxr`, never run on hardware), and the display loop
 //!   that ties frames, trackers and commands together ([`app`]);
 //! - head and eye tracking sources, the neck command and the 4-D gaze ([`tracking`]);
-//! - leader-arm sources ([`leader`]: scripted, and a Dynamixel Protocol 2.0 reader tested
-//!   against a simulated servo bus, never on hardware);
+//! - leader-arm sources ([`leader`]: scripted, and a Dynamixel Protocol 2.0 reader on the
+//!   `kubi-dynamixel` crate, tested against its simulated servo bus, never on hardware);
 //! - the scripted expert operator for the simulated robot ([`expert`]) and its session runner
 //!   ([`session`]).
 //!

@@ -34,7 +34,11 @@ use crate::tracking::{
 #[derive(Debug, thiserror::Error)]
 pub enum WindowError {
     #[error("cannot open a window (no display? set DISPLAY or WAYLAND_DISPLAY): {0}")]
-    EventLoop(String),
+    EventLoop(#[source] winit::error::EventLoopError),
+    #[error("cannot open a window (no display? set DISPLAY or WAYLAND_DISPLAY): {0}")]
+    CreateWindow(#[source] winit::error::OsError),
+    #[error("cannot draw into the window: {0}")]
+    CreateSurface(#[source] wgpu::CreateSurfaceError),
     #[error("cannot draw into the window: {0}")]
     Surface(String),
     #[error(transparent)]
@@ -153,7 +157,7 @@ impl WindowTarget {
     ) -> Result<Self, WindowError> {
         let surface = instance
             .create_surface(window.clone())
-            .map_err(|e| WindowError::Surface(e.to_string()))?;
+            .map_err(WindowError::CreateSurface)?;
         let gpu = Arc::new(Gpu::with_instance(instance, Some(&surface))?);
         let caps = surface.get_capabilities(&gpu.adapter);
         // A non-sRGB format passes the camera's bytes through unchanged, as the headless path does.
@@ -345,7 +349,7 @@ impl ApplicationHandler for Handler<'_> {
             ));
         let window = match event_loop.create_window(attrs) {
             Ok(w) => Arc::new(w),
-            Err(e) => return self.stop(event_loop, Err(WindowError::EventLoop(e.to_string()))),
+            Err(e) => return self.stop(event_loop, Err(WindowError::CreateWindow(e))),
         };
         let Some(instance) = self.instance.take() else {
             return;
@@ -456,7 +460,7 @@ impl ApplicationHandler for Handler<'_> {
 /// Run the app in a window until `done`, the timeout, `Esc` or the window closes. Returns
 /// whether `done` ended it. Must be called on the main thread (winit's rule on most platforms).
 pub fn run(run: WindowRun<'_>) -> Result<bool, WindowError> {
-    let event_loop = EventLoop::new().map_err(|e| WindowError::EventLoop(e.to_string()))?;
+    let event_loop = EventLoop::new().map_err(WindowError::EventLoop)?;
     let mut desc = wgpu::InstanceDescriptor::new_with_display_handle_from_env(Box::new(
         event_loop.owned_display_handle(),
     ));
@@ -476,7 +480,7 @@ pub fn run(run: WindowRun<'_>) -> Result<bool, WindowError> {
     };
     event_loop
         .run_app(&mut handler)
-        .map_err(|e| WindowError::EventLoop(e.to_string()))?;
+        .map_err(WindowError::EventLoop)?;
     handler.result
 }
 

@@ -9,8 +9,8 @@
 //! Backends:
 //! - [`scripted::ScriptedLeader`]: plays a joint-space trajectory of waypoints (tests, demos).
 //! - [`dynamixel::DynamixelLeader`]: reads the servos of a GELLO-style arm over Dynamixel
-//!   Protocol 2.0. The codec and the bus logic are always compiled and tested against an
-//!   in-process simulated servo bus; opening a real serial port needs the cargo feature
+//!   Protocol 2.0 (the `kubi-dynamixel` crate). Always compiled and tested against that
+//!   crate's simulated servo bus; opening a real serial port needs the cargo feature
 //!   `dynamixel`. **It has never been run against real servos.**
 //!
 //! Raw servo positions become joint angles through a [`LeaderCalibration`], loaded from TOML.
@@ -28,6 +28,9 @@
 //! Nothing non-finite ever leaves a leader: every backend builds its samples through
 //! [`LeaderSample::new`], which rejects NaN and infinities, and [`LeaderSample::to_command`]
 //! checks again.
+//!
+//! Must not: send anything to the robot (a leader yields samples; the app sends commands), own
+//! a clock (the caller passes `now_ns`), or command the neck (that is the head tracker's).
 
 pub mod dynamixel;
 pub mod scripted;
@@ -153,12 +156,18 @@ pub enum LeaderError {
     /// The calibration parsed but makes no sense (duplicate ids, sign not ±1, …).
     #[error("leader calibration invalid: {0}")]
     CalibrationInvalid(String),
+    /// The calibration could not be written as TOML.
+    #[error("leader calibration invalid: {0}")]
+    CalibrationWrite(#[source] toml::ser::Error),
     /// The source has nothing to report yet (a scripted operator before its first step).
     #[error("leader not ready: {0}")]
     NotReady(String),
     /// A scripted trajectory is malformed.
     #[error("scripted leader: waypoint {index}: {reason}")]
     InvalidScript { index: usize, reason: String },
+    /// A script file is not valid TOML of the expected shape.
+    #[error("scripted leader: {0}")]
+    ScriptParse(#[source] toml::de::Error),
     /// A bus or backend setting is out of range.
     #[error("leader configuration: {0}")]
     Config(String),
@@ -239,7 +248,7 @@ impl LeaderCalibration {
 
     /// The calibration as TOML text (what [`LeaderCalibration::from_toml_str`] reads back).
     pub fn to_toml_string(&self) -> Result<String, LeaderError> {
-        toml::to_string(self).map_err(|e| LeaderError::CalibrationInvalid(e.to_string()))
+        toml::to_string(self).map_err(LeaderError::CalibrationWrite)
     }
 
     /// Signs are ±1, offsets finite, IDs valid (0 ..= 252) and all different, gripper open and

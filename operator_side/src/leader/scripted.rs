@@ -25,6 +25,8 @@
 //! joints = [0.3, -1.2, 1.3, -1.7, -1.57, 0.0]
 //! gripper = 1.0
 //! ```
+//!
+//! Must not: read a clock (time is the caller's `now_ns`) or touch hardware.
 
 use serde::{Deserialize, Serialize};
 
@@ -118,10 +120,7 @@ impl ScriptedLeader {
 
     /// A script from TOML text (see the module docs for the format).
     pub fn from_toml_str(text: &str) -> Result<Self, LeaderError> {
-        let file: ScriptFile = toml::from_str(text).map_err(|e| LeaderError::InvalidScript {
-            index: 0,
-            reason: e.to_string(),
-        })?;
+        let file: ScriptFile = toml::from_str(text).map_err(LeaderError::ScriptParse)?;
         Ok(Self::new(file.waypoints)?.with_interpolation(file.interpolation))
     }
 
@@ -327,10 +326,11 @@ gripper = 1.0
         let default =
             ScriptedLeader::from_toml_str(&text.replace("interpolation = \"linear\"", "")).unwrap();
         assert_eq!(default.interpolation(), Interpolation::Smoothstep);
-        assert!(
-            ScriptedLeader::from_toml_str(&text.replace("t_s = 2.0", "t_s = 2.0\nspeed = 1"))
-                .is_err()
-        );
+        // An unknown key: a parse error that keeps TOML's error as its source.
+        let e = ScriptedLeader::from_toml_str(&text.replace("t_s = 2.0", "t_s = 2.0\nspeed = 1"))
+            .unwrap_err();
+        assert!(matches!(e, LeaderError::ScriptParse(_)), "{e}");
+        assert!(std::error::Error::source(&e).is_some());
         assert!(ScriptedLeader::from_toml_str(&text.replace("-1.2, ", "")).is_err());
         assert!(ScriptedLeader::from_toml_str("waypoints = []").is_err());
     }

@@ -5,9 +5,10 @@
 //! - [`HeadlessHmd`]: offscreen textures, optionally read back to RGBA (PNG files, tests); runs
 //!   on any wgpu adapter, on these CPU-only machines Mesa's lavapipe (Vulkan).
 //! - a desktop window (feature `window`, [`crate::window`]) that shows both eyes side by side.
-//! - OpenXR (feature `openxr`): see `docs/operator.md` for what exists and what was not run.
+//! - OpenXR (feature `openxr`, [`crate::xr`]): the runtime's swapchain images.
 //!
-//! The renderer owns no clock and no network: the caller hands it images and poses.
+//! Must not: own a clock or a network connection, or choose what to show: the caller hands it
+//! the images and the poses.
 
 use std::sync::Arc;
 
@@ -27,9 +28,9 @@ pub const BACKGROUND: [f64; 3] = [0.05, 0.05, 0.05];
 #[derive(Debug, thiserror::Error)]
 pub enum RenderError {
     #[error("no GPU adapter (is Mesa's lavapipe installed? `cargo xtask setup` installs it): {0}")]
-    NoAdapter(String),
+    NoAdapter(#[source] wgpu::RequestAdapterError),
     #[error("could not open the GPU device: {0}")]
-    Device(String),
+    Device(#[source] wgpu::RequestDeviceError),
     #[error("image is {got} bytes, expected {expected} for {width}×{height} RGBA")]
     ImageSize {
         got: usize,
@@ -38,9 +39,21 @@ pub enum RenderError {
         height: u32,
     },
     #[error("reading the rendered image back failed: {0}")]
-    Readback(String),
+    Readback(#[source] wgpu::BufferAsyncError),
+    #[error("reading the rendered image back failed: {0}")]
+    ReadbackView(#[source] wgpu::MapRangeError),
+    #[error("reading the rendered image back failed: the map callback never ran")]
+    ReadbackLost,
     #[error("waiting for the GPU failed: {0}")]
-    Poll(String),
+    Poll(#[source] wgpu::PollError),
+    /// A display target other than the renderer's own failed (the OpenXR session): its error,
+    /// named by the target.
+    #[error("{target}: {source}")]
+    Target {
+        target: &'static str,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
 }
 
 /// wgpu's instance flags without the Vulkan validation layers that debug builds turn on by
@@ -91,14 +104,14 @@ impl Gpu {
             compatible_surface: surface,
             apply_limit_buckets: false,
         }))
-        .map_err(|e| RenderError::NoAdapter(e.to_string()))?;
+        .map_err(RenderError::NoAdapter)?;
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("kubi-hmd"),
             required_features: wgpu::Features::empty(),
             required_limits: wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits()),
             ..Default::default()
         }))
-        .map_err(|e| RenderError::Device(e.to_string()))?;
+        .map_err(RenderError::Device)?;
         Ok(Gpu {
             instance,
             adapter,
@@ -118,7 +131,7 @@ impl Gpu {
         self.device
             .poll(wgpu::PollType::wait_indefinitely())
             .map(|_| ())
-            .map_err(|e| RenderError::Poll(e.to_string()))
+            .map_err(RenderError::Poll)
     }
 }
 
@@ -613,8 +626,8 @@ impl HeadlessHmd {
         for _ in 0..2 {
             match rx.recv() {
                 Ok((_, Ok(()))) => {}
-                Ok((_, Err(e))) => return Err(RenderError::Readback(e.to_string())),
-                Err(_) => return Err(RenderError::Readback("map callback never ran".into())),
+                Ok((_, Err(e))) => return Err(RenderError::Readback(e)),
+                Err(_) => return Err(RenderError::ReadbackLost),
             }
         }
         let row = w as usize * 4;
@@ -623,7 +636,7 @@ impl HeadlessHmd {
             let data = self.readback[i]
                 .slice(..)
                 .get_mapped_range()
-                .map_err(|e| RenderError::Readback(e.to_string()))?;
+                .map_err(RenderError::ReadbackView)?;
             eye.reserve_exact(row * h as usize);
             for y in 0..h as usize {
                 let start = y * self.padded_row as usize;
