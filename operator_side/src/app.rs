@@ -5,6 +5,9 @@
 //! What "photon" means here: the moment the GPU has finished the HMD frame (headless) or the
 //! frame was handed to the swapchain (window). An HMD's compositor and scan-out come after
 //! that and are not measured on these machines.
+//!
+//! Must not: block on the network (frames and states are taken as they are, the newest wins),
+//! talk to the robot's hardware or the agent (only the link), or own a clock of the robot's.
 
 use std::time::{Duration, Instant};
 

@@ -15,6 +15,9 @@
 //! tracker and a leader arm), and the operator app turns them into messages exactly as it does
 //! for a person: the neck command comes from the head pose, the gaze from the eye rays on the
 //! virtual planes.
+//!
+//! Must not: exist outside simulation (it reads the sim's ground truth), publish anything itself
+//! (the app does), or use geometry other than the [`RobotModel`] it is given.
 
 use std::sync::{Arc, Mutex};
 

@@ -21,6 +21,8 @@
 //! cannot translate, so following head translation avoids a false parallax of a flat image; head
 //! rotation moves the eyes on a small circle, and the resulting (real, small) parallax at 1 m is
 //! part of the model and of its tests.
+//!
+//! Must not: touch the GPU, the link or a clock: pure functions of poses and intrinsics.
 
 use kubi_protocol::camera::Intrinsics;
 use kubi_protocol::messages::{HeadPose, NeckPose};

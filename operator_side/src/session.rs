@@ -2,6 +2,9 @@
 //! a person at the teaching system would be run: the expert drives the head tracker, the eye
 //! tracker and the leader arm ([`crate::expert::ScriptedOperator`]); the app renders the HMD view,
 //! derives the neck command and the gaze, and publishes everything.
+//!
+//! Must not: start or stop the robot (the caller owns it), or decide the task's outcome (the
+//! caller reads the sim's ground truth).
 
 use std::time::{Duration, Instant};
 

@@ -5,6 +5,8 @@
 //! Backends: scripted ([`ScriptedHead`], [`FixationEyes`]; the scripted expert drives them in
 //! simulation), mouse/keyboard in the desktop window (feature `window`), and OpenXR (feature
 //! `openxr`, not run on hardware here — see `docs/operator.md`).
+//!
+//! Must not: render, touch the link, or let a neck command leave the neck's range or rate.
 
 use kubi_protocol::geometry::clamp_neck;
 use kubi_protocol::messages::{GazeSample, HeadPose, NeckPose};
