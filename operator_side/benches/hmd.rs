@@ -18,8 +18,8 @@ use kubi_operator::projection::{
 };
 use kubi_operator::render::{EyeView, Gpu, HeadlessHmd, rgba_from_rgb};
 use kubi_protocol::camera::Intrinsics;
-use kubi_protocol::jpeg::testimage;
 use kubi_protocol::messages::NeckPose;
+use kubi_protocol::test_scene;
 
 fn views(image: ImageModel, with_plane: bool) -> [EyeView; 2] {
     let rig = EyeRig::default();
@@ -45,7 +45,7 @@ fn main() {
         height: h,
         intrinsics: Intrinsics::zed_mini(w, h),
     };
-    let (l, r) = testimage::stereo_pair(w, h);
+    let (l, r) = test_scene::stereo_pair(w, h);
     let (l, r) = (rgba_from_rgb(&l), rgba_from_rgb(&r));
 
     let run = |label: &str, display: EyeDisplay, upload: bool, plane: bool, read_back: bool| {
