@@ -302,7 +302,6 @@ fn wait_finished(
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

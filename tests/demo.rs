@@ -1,7 +1,6 @@
 //! End to end: `kubi demo` (the README's main job, `kubi::demo::run`) completes a pick-and-place
 //! with the active neck from an out-of-view apple, and writes the operator's frames; asserted on
 //! its typed report.
-#![allow(clippy::unwrap_used)]
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn demo_puts_the_apple_on_the_plate() {

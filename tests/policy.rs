@@ -2,7 +2,6 @@
 //! inference server (real ONNX Runtime, the committed small neck test models). The robot moves
 //! for ~3 s at its 125 Hz rate without faults other than expected clamps; stopping the server
 //! makes it hold within the watchdog, flagged `POLICY_STALLED`.
-#![allow(clippy::unwrap_used)]
 
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};

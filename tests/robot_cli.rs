@@ -1,6 +1,5 @@
 //! End to end: the `kubi robot --sim` binary runs and another Zenoh session on loopback sees it
 //! (liveliness token, state, frames) and can command it.
-#![allow(clippy::unwrap_used)]
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};

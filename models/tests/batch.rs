@@ -2,7 +2,6 @@
 //! (real ONNX Runtime, the committed test models, whose graphs have a dynamic batch axis); a
 //! bad observation in a batch gets its own error and leaves the others alone; and the server,
 //! queried by several robots at once over loopback Zenoh, runs their requests together.
-#![allow(clippy::unwrap_used)]
 
 use std::time::Duration;
 

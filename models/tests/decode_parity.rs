@@ -6,7 +6,7 @@
 //! measured beside it: a few levels apart, which is why the server does not use it.
 //!
 //! Needs `models/train/.venv` with Pillow (made by `cargo xtask setup`).
-#![allow(clippy::unwrap_used, clippy::print_stdout)]
+#![allow(clippy::print_stdout)]
 
 use std::path::Path;
 use std::process::Command;

@@ -405,7 +405,6 @@ impl LeaderArm for ExpertArm {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -387,7 +387,6 @@ pub fn eye_ray_world(
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

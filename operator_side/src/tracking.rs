@@ -304,7 +304,6 @@ impl EyeTracker for FixationEyes {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::projection::{ViewMode, plane_for};

@@ -104,7 +104,6 @@ pub fn virtual_plane_size(z: f64, hfov: f64, vfov: f64) -> (f64, f64) {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -434,7 +434,6 @@ pub fn peek_dimensions(jpeg: &[u8]) -> Result<(u32, u32), JpegError> {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::test_scene::{self, desk_scene, psnr, stereo_pair};

@@ -149,7 +149,6 @@ pub fn neck_for_direction(direction: &Vector3<f64>) -> Option<(f64, f64)> {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use proptest::prelude::*;

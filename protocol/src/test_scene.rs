@@ -276,7 +276,6 @@ fn apple(u: f32, v: f32, aspect: f32, cx: f32, cy: f32, r: f32, under: [f32; 3])
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

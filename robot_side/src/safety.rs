@@ -371,7 +371,6 @@ impl Safety {
 const VELOCITY_NOTED: u32 = 1 << 31;
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -1,6 +1,5 @@
 //! A scripted grasp over the link: open, approach from above, close, lift — the apple leaves the
 //! desk by friction alone (the sim has no weld or attach trick).
-#![allow(clippy::unwrap_used)]
 
 use std::time::{Duration, Instant};
 

@@ -2,7 +2,6 @@
 //! server (a plain queryable, no ONNX: the robot never loads models): a chunk of 10-D poses
 //! 5 cm above the start goes through the executor, the IK and the safety layer, and the tool
 //! gets there with no rejection.
-#![allow(clippy::unwrap_used)]
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};

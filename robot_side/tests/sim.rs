@@ -1,5 +1,4 @@
 //! The MuJoCo scene against the Rust kinematics, and lockstep determinism.
-#![allow(clippy::unwrap_used)]
 
 use kubi_robot::sim::Sim;
 use kubi_robot_model::scene;

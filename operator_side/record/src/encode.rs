@@ -294,7 +294,6 @@ pub fn json_topic(kind: MessageKind) -> Option<&'static str> {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use kubi_protocol::jpeg::JpegCodec;

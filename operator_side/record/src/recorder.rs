@@ -641,7 +641,6 @@ mod tests {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod queue_tests {
     use super::*;
 

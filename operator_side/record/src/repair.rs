@@ -213,7 +213,6 @@ pub fn repair(input: &Path, output: &Path) -> Result<RepairReport, RecordError> 
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::reader::{EpisodeReader, Recorded};

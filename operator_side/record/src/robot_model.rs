@@ -32,7 +32,6 @@ pub fn read_robot_model(path: &Path) -> Result<RobotModel, RecordError> {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use std::error::Error as _;

@@ -488,7 +488,6 @@ pub fn all_topics() -> [(&'static str, &'static str, &'static str); 10] {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -447,7 +447,6 @@ json_recordable! {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::reader::EpisodeReader;

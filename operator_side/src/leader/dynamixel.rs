@@ -174,7 +174,6 @@ impl DynamixelLeader<kubi_dynamixel::serial::SerialPort> {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::leader::tests::EXAMPLE_TOML;

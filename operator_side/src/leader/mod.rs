@@ -328,7 +328,6 @@ pub fn ticks_to_rad(raw_ticks: i32) -> f64 {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use kubi_protocol::Message;

@@ -196,7 +196,6 @@ impl LeaderArm for ScriptedLeader {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

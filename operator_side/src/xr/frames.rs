@@ -121,7 +121,6 @@ pub fn gaze_ray_from_openxr(gaze_in_view: &xr::Posef) -> Result<EyeRay, Tracking
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::projection::{EyeRig, Side, eye_pose};

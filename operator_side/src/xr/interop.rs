@@ -629,7 +629,6 @@ fn create_vulkan(source: &dyn VulkanSource) -> Result<VulkanThroughXr, XrError> 
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::projection::{

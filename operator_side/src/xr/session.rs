@@ -733,7 +733,6 @@ fn gaze_input(
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     #[test]
     fn a_missing_loader_is_a_typed_error() {

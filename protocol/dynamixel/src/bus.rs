@@ -339,7 +339,6 @@ fn check_length(reply: &StatusPacket, length: u16) -> Result<(), CodecError> {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::control_table::{

@@ -149,7 +149,6 @@ impl fmt::Display for HardwareError {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::crc::crc16;

@@ -358,7 +358,6 @@ impl fmt::Display for StatusError {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 pub(crate) mod tests {
     use super::*;
     use crate::control_table::{ADDR_PRESENT_POSITION, sync_read_present_position, torque_enable};

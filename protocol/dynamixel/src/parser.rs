@@ -147,7 +147,6 @@ pub fn decode_packet(bytes: &[u8]) -> Result<Packet, CodecError> {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::packet::tests::hex;

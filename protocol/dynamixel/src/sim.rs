@@ -351,7 +351,6 @@ impl Read for SimBus {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::control_table::{sync_read_present_position, torque_enable};

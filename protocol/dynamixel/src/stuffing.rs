@@ -38,7 +38,6 @@ pub fn unstuff(data: &[u8]) -> Vec<u8> {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::crc::crc16;

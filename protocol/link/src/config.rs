@@ -101,7 +101,6 @@ fn check_endpoint(e: &str) -> Result<(), LinkError> {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -401,7 +401,6 @@ pub fn view_centre_on_desk(neck: &NeckPose, eye: Eye) -> Option<Vector3<f64>> {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::kinematics::{SingularityMargin, ik_nearest, rotation_distance, singularity};

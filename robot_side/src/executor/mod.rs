@@ -203,7 +203,6 @@ impl ChunkExecutor {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use kubi_protocol::messages::PolicyTimings;
