@@ -22,8 +22,9 @@ pub mod keys;
 pub mod messages;
 pub mod rand;
 pub mod rotation;
-/// Synthetic camera images for tests and benches (feature `test-support`). Not gated yet:
-/// the root binary's `kubi link-check` renders it at run time.
+/// Synthetic camera images for tests and benches (feature `test-support`; the root crate
+/// enables it for `kubi link-check`, which sends a synthetic frame by design).
+#[cfg(any(test, feature = "test-support"))]
 pub mod test_scene;
 pub mod time;
 pub mod validate;
