@@ -14,8 +14,9 @@ use clap::{Parser, Subcommand};
 const STATUS: &str = "\
 What is built, what is not, and what never ran on real hardware: see the status table in
 ARCHITECTURE.md. In short: every command here runs against the simulated robot; real UR5 /
-Dynamixel neck / UVC camera drivers are not built yet (`kubi robot` takes only --sim), and the
-OpenXR HMD path is not wired into `kubi operator`.";
+Dynamixel neck / UVC camera drivers are not built yet (`kubi robot` takes only --sim), the
+OpenXR HMD path is not wired into `kubi operator`, and no learned policy has been trained to
+succeed at the task yet.";
 
 #[derive(Debug, Parser)]
 #[command(name = "kubi", version, about = "Teach a robot with an active neck over Zenoh, then let it act on its own.", after_help = STATUS)]
