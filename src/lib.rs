@@ -16,6 +16,7 @@
 pub mod collect;
 pub mod demo;
 pub mod link_check;
+pub mod oracle;
 pub mod policy;
 pub mod robot;
 

@@ -63,8 +63,13 @@ pub struct RobotPolicyArgs {
     #[arg(long)]
     pub sim: bool,
     /// Also serve the policy from this model directory in this process.
-    #[arg(long, value_name = "DIR")]
+    #[arg(long, value_name = "DIR", conflicts_with = "oracle")]
     pub models: Option<PathBuf>,
+    /// Serve the oracle policy in this process instead of a model: the scripted expert's own
+    /// actions as chunks, from the simulator's ground truth (separates execution from learning;
+    /// not a learned policy).
+    #[arg(long)]
+    pub oracle: bool,
     /// Per-eye camera size; must be the models' image size (default: the size in the
     /// manifest with `--models`, else 320×240, the test models').
     #[arg(long)]
@@ -220,6 +225,7 @@ pub struct Bench {
     stop: Stop,
     link: Link,
     server: Option<PolicyServer>,
+    oracle: Option<crate::oracle::OracleServer>,
     /// The robot's configuration (name, rates, watchdog, endpoints).
     pub config: RobotConfig,
     /// The served policy's name.
@@ -266,7 +272,7 @@ impl Bench {
         let mut link_cfg = config.link();
         if !a.connect.is_empty() {
             link_cfg.connect.extend(a.connect.iter().cloned());
-        } else if a.models.is_none() {
+        } else if a.models.is_none() && !a.oracle {
             link_cfg.connect.push(DEFAULT_SERVE_ENDPOINT.to_owned());
         }
         let link = Link::open(&link_cfg)
@@ -293,10 +299,24 @@ impl Bench {
             }
             None => (None, (a.width.unwrap_or(320), a.height.unwrap_or(240))),
         };
+        let oracle = if a.oracle {
+            Some(
+                crate::oracle::OracleServer::start(
+                    &link,
+                    &a.policy,
+                    kubi_operator::expert::ExpertConfig::default(),
+                    config.model,
+                )
+                .await?,
+            )
+        } else {
+            None
+        };
         Ok(Bench {
             stop: stop.clone(),
             link,
             server,
+            oracle,
             config,
             policy: a.policy.clone(),
             width,
@@ -331,7 +351,12 @@ impl Bench {
         if let Some(d) = duration {
             setup = setup.for_seconds(d);
         }
-        let robot = SimRobot::start(&self.link, setup).await?;
+        let robot = SimRobot::start_with(&self.link, setup, |sim| {
+            if let Some(o) = &self.oracle {
+                o.begin_episode(sim);
+            }
+        })
+        .await?;
         while !robot.finished() && !self.stop.is_set() {
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
@@ -347,6 +372,9 @@ impl Bench {
             None
         };
         robot.stop()?;
+        if let Some(o) = &self.oracle {
+            o.end_episode();
+        }
         Ok(PolicyRun {
             apple_start: [apple0.x, apple0.y, apple0.z],
             check,
@@ -369,6 +397,9 @@ impl Bench {
     pub async fn close(self) -> Result<()> {
         if let Some(server) = self.server {
             tokio::task::spawn_blocking(move || server.stop()).await?;
+        }
+        if let Some(oracle) = self.oracle {
+            oracle.stop();
         }
         self.link.close().await?;
         Ok(())

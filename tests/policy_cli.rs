@@ -103,3 +103,45 @@ async fn kubi_eval_runs_each_grid_position_from_a_fresh_sim() {
     assert!(kubi::policy::eval_positions(&bad).is_err());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The oracle policy (the scripted expert's own actions as chunks, from the sim's ground truth)
+/// through the robot's real execution path — observation → chunk → executor and temporal
+/// ensemble → IK → safety layer — picks the apple and places it, from a cell in view and from
+/// one out of view at the rest pose. It is the regression test of execution, apart from learning.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_oracle_policy_succeeds_through_the_executor_in_and_out_of_view() {
+    let dir = std::env::temp_dir().join(format!("kubi-oracle-{}", std::process::id()));
+    let config = config(&dir, "oracle-test");
+    let args: EvalArgs = kubi::parse_args(&[
+        "--sim",
+        "--oracle",
+        "--policy",
+        "oracle",
+        "--positions",
+        "20,2",
+        "--seconds",
+        "20",
+        "--width",
+        "160",
+        "--height",
+        "120",
+        "--config",
+        &config,
+    ])
+    .unwrap();
+    let out_of_view = kubi_robot_model::scene::out_of_view(&kubi_robot_model::scene::NECK_REST);
+    assert!(!out_of_view.contains(&20) && out_of_view.contains(&2));
+    let report = kubi::policy::eval(&args, &Stop::new(), |_, _| {}, &mut |_| {})
+        .await
+        .unwrap();
+    for t in &report.trials {
+        let run = t.run.as_ref().unwrap();
+        assert!(t.success(), "grid {}: {run:?}", t.position);
+        // Every query answered; the neck turned to the apple and back to the plate.
+        assert_eq!(run.policy_errors, 0, "{run:?}");
+        assert_eq!(run.policy_ik_failures, 0, "{run:?}");
+        assert!(run.motion.neck_rad > 0.05, "{run:?}");
+    }
+    assert_eq!(report.successes(), 2);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -125,10 +125,22 @@ pub struct Motion {
 impl SimRobot {
     /// Load the scene, place the apple, start the agent on `link`.
     pub async fn start(link: &Link, setup: SimSetup) -> Result<SimRobot, SimRobotError> {
+        Self::start_with(link, setup, |_| {}).await
+    }
+
+    /// [`SimRobot::start`], handing the loaded simulator (apple placed) to `loaded` before the
+    /// agent starts: for whoever must see the scene before the robot's first message (an oracle
+    /// policy that reads the ground truth).
+    pub async fn start_with(
+        link: &Link,
+        setup: SimSetup,
+        loaded: impl FnOnce(&Sim),
+    ) -> Result<SimRobot, SimRobotError> {
         let sim = Sim::load(setup.start_ns)?;
         if let Some(apple) = setup.apple {
             sim.world().set_apple(apple);
         }
+        loaded(&sim);
         let apple_start = sim.world().apple_position();
         let q_start = sim.arm().read()?.q;
         let neck_start = sim.neck().read()?;
