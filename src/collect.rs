@@ -22,7 +22,6 @@ use kubi_record::EpisodeSummary;
 use kubi_record::{Recorder, RecorderConfig, RecorderEvent};
 use kubi_robot::config::RobotConfig;
 use kubi_robot::sim::{SimRobot, SimSetup};
-use kubi_robot_model::RobotModel;
 use kubi_robot_model::scene;
 use kubi_robot_model::scene::PlateCheck;
 
@@ -230,7 +229,7 @@ pub async fn run(
                 seed: a.seed.wrapping_mul(1000).wrapping_add(k as u64 + 1),
                 ..Default::default()
             },
-            model: RobotModel::desk(),
+            model: config.model,
             display: a.hmd.display(),
             view: ViewMode::Decoupled,
             display_hz: a.hmd.hz,
@@ -246,10 +245,7 @@ pub async fn run(
         )
         .await;
         let check = robot.plate_check();
-        let frames_published = robot
-            .stats()
-            .frames_published
-            .load(std::sync::atomic::Ordering::Relaxed);
+        let frames_published = robot.stats().snapshot().frames_published;
         robot.stop()?;
         let outcome = match &report {
             Ok(r) if r.finished && check.on_plate => Outcome::Success,

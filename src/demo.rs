@@ -5,7 +5,6 @@
 //! operator saw are written as PNGs.
 
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
@@ -14,9 +13,9 @@ use kubi_operator::expert::{ExpertConfig, NeckMode};
 use kubi_operator::projection::ViewMode;
 use kubi_operator::render::HmdFrame;
 use kubi_operator::session::{SessionConfig, SessionReport, run_scripted};
+use kubi_robot::agent::AgentCounters;
 use kubi_robot::config::RobotConfig;
 use kubi_robot::sim::{SimRobot, SimSetup};
-use kubi_robot_model::RobotModel;
 use kubi_robot_model::scene::{self, GridPosition, PlateCheck};
 
 #[derive(Debug, Clone, clap::Args)]
@@ -83,8 +82,8 @@ pub struct DemoReport {
     pub check: PlateCheck,
     /// The operator side: whether the expert finished, its duration, rates and latencies.
     pub session: SessionReport,
-    pub states_published: u64,
-    pub frames_published: u64,
+    /// The robot agent's counters at the end (states and frames published, …).
+    pub robot: AgentCounters,
     /// HMD frames written as PNGs, and those skipped because the disk was slower.
     pub pngs_saved: usize,
     pub pngs_skipped: u64,
@@ -161,7 +160,7 @@ pub async fn run(a: &DemoArgs) -> Result<DemoReport> {
                 },
                 ..Default::default()
             },
-            model: RobotModel::desk(),
+            model: config.model,
             display: a.hmd.display(),
             view: if a.head_locked {
                 ViewMode::HeadLocked
@@ -188,8 +187,7 @@ pub async fn run(a: &DemoArgs) -> Result<DemoReport> {
         apple_start: [apple0.x, apple0.y, apple0.z],
         check,
         session,
-        states_published: stats.states_published.load(Ordering::Relaxed),
-        frames_published: stats.frames_published.load(Ordering::Relaxed),
+        robot: stats.snapshot(),
         pngs_saved,
         pngs_skipped,
     })

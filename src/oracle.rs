@@ -18,6 +18,8 @@ use std::sync::{Arc, Mutex, PoisonError};
 
 use anyhow::{Context, Result};
 use kubi_link::{Link, QueryServer};
+// The chunk lengths of the model contract (ACT's 50 arm poses, the paper's 10 neck deltas).
+use kubi_models::manifest::{ARM_CHUNK, NECK_CHUNK};
 use kubi_operator::expert::{Expert, ExpertConfig};
 use kubi_protocol::keys::PolicyKeys;
 use kubi_protocol::messages::{Observation, PolicyOutput, PolicyTimings};
@@ -27,40 +29,23 @@ use kubi_robot::sim::Sim;
 use kubi_robot_model::RobotModel;
 use nalgebra::Vector3;
 
-/// The arm chunk's length (ACT's 50) and the neck's (the paper's 10).
-pub const ARM_CHUNK: usize = 50;
-pub const NECK_CHUNK: usize = 10;
-
 /// One episode's expert and the truth it plans on.
 struct Episode {
     sim: Sim,
     expert: Option<(u64, Expert)>,
 }
 
-/// Counters of the oracle.
-#[derive(Debug, Default)]
-pub struct OracleStats {
-    pub answered: std::sync::atomic::AtomicU64,
-    /// Queries with no episode set (answered with an error).
-    pub no_episode: std::sync::atomic::AtomicU64,
-    /// Steps where the expert's IK failed (answered with an error; the robot holds).
-    pub expert_errors: std::sync::atomic::AtomicU64,
-}
-
 /// A running oracle policy server. Give it each episode's simulator with
 /// [`OracleServer::begin_episode`] before the robot starts asking.
 pub struct OracleServer {
     episode: Arc<Mutex<Option<Episode>>>,
-    stats: Arc<OracleStats>,
     task: tokio::task::JoinHandle<()>,
     _token: kubi_link::LivelinessToken,
 }
 
 impl std::fmt::Debug for OracleServer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("OracleServer")
-            .field("stats", &self.stats)
-            .finish_non_exhaustive()
+        f.debug_struct("OracleServer").finish_non_exhaustive()
     }
 }
 
@@ -80,8 +65,7 @@ impl OracleServer {
             .context("declaring the oracle's queryable")?;
         let token = link.liveliness_token(&keys.alive()).await?;
         let episode: Arc<Mutex<Option<Episode>>> = Arc::new(Mutex::new(None));
-        let stats = Arc::new(OracleStats::default());
-        let (ep, st) = (episode.clone(), stats.clone());
+        let ep = episode.clone();
         let task = tokio::spawn(async move {
             while let Some(q) = server.recv().await {
                 let t0 = now_ns();
@@ -92,31 +76,22 @@ impl OracleServer {
                         None => Err("no episode: the oracle has no simulator to look at".into()),
                     }
                 };
+                // A refusal (no episode yet, or the expert's IK failed) reaches the robot as
+                // a failed query: it counts it and holds, as it would for any server error.
                 let stamp = now_ns();
                 let _ = match answer {
                     Ok(mut out) => {
-                        st.answered
-                            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                         let us = ((stamp - t0) / 1000).min(u64::from(u32::MAX)) as u32;
                         out.timings.total_us = us;
                         out.timings.inference_us = us;
                         q.reply(&out, stamp).await
                     }
-                    Err(e) => {
-                        let counter = if e.starts_with("no episode") {
-                            &st.no_episode
-                        } else {
-                            &st.expert_errors
-                        };
-                        counter.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        q.reply_err(&e).await
-                    }
+                    Err(e) => q.reply_err(&e).await,
                 };
             }
         });
         Ok(OracleServer {
             episode,
-            stats,
             task,
             _token: token,
         })
@@ -135,10 +110,6 @@ impl OracleServer {
         *self.episode.lock().unwrap_or_else(PoisonError::into_inner) = None;
     }
 
-    pub fn stats(&self) -> &Arc<OracleStats> {
-        &self.stats
-    }
-
     /// Stop answering (the queryable goes with the task).
     pub fn stop(self) {
         self.task.abort();
@@ -154,10 +125,6 @@ fn answer(
 ) -> Result<PolicyOutput, String> {
     let dt = 1.0 / kubi_protocol::geometry::CAMERA_RATE_HZ;
     let apple = e.sim.world().apple_position();
-    // A step before the expert's own is a new episode of the robot's: start again.
-    if e.expert.as_ref().is_some_and(|(p, _)| obs.step < *p) {
-        e.expert = None;
-    }
     let (p, expert) = e
         .expert
         .get_or_insert_with(|| (obs.step, Expert::new(*cfg, model, obs.state.joints)));

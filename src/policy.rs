@@ -6,7 +6,7 @@
 //! `run` and `eval` here are **real time** against the server over Zenoh (the deployed mode).
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
@@ -14,7 +14,7 @@ use clap::Args;
 use kubi_link::{Link, LinkConfig, SessionMode};
 use kubi_models::server::PolicyServer;
 use kubi_models::{Pipeline, PipelineOptions, Variant};
-use kubi_robot::agent::{PolicyClient, TimeMode};
+use kubi_robot::agent::{AgentCounters, PolicyClient, TimeMode};
 use kubi_robot::config::RobotConfig;
 use kubi_robot::sim::{Motion, SimRobot, SimSetup};
 use kubi_robot_model::scene::{self, PlateCheck};
@@ -224,15 +224,21 @@ pub async fn serve(
 pub struct Bench {
     stop: Stop,
     link: Link,
-    server: Option<PolicyServer>,
-    oracle: Option<crate::oracle::OracleServer>,
-    /// The robot's configuration (name, rates, watchdog, endpoints).
+    served: InProcess,
+    /// The robot's configuration (name, rates, watchdog, endpoints; `width`/`height` are the
+    /// camera size the runs use).
     pub config: RobotConfig,
     /// The served policy's name.
     pub policy: String,
-    /// Per-eye camera size.
-    pub width: u32,
-    pub height: u32,
+}
+
+/// What this process serves itself, if anything.
+#[derive(Debug)]
+enum InProcess {
+    /// A server elsewhere (`kubi serve`).
+    Nothing,
+    Models(PolicyServer),
+    Oracle(crate::oracle::OracleServer),
 }
 
 /// What one policy run did.
@@ -243,15 +249,8 @@ pub struct PolicyRun {
     /// The task's success test at the end.
     pub check: PlateCheck,
     pub motion: Motion,
-    pub ticks: u64,
-    pub overruns: u64,
-    pub policy_queries: u64,
-    pub policy_replies: u64,
-    pub policy_errors: u64,
-    pub policy_steps: u64,
-    pub policy_uncovered: u64,
-    pub policy_ik_failures: u64,
-    pub policy_stalls: u64,
+    /// The agent's counters at the end (ticks, overruns, policy queries, replies, errors, …).
+    pub counters: AgentCounters,
     /// Why the last failed policy query failed, if one did.
     pub last_error: Option<String>,
     /// Stopped early by the caller's [`Stop`].
@@ -265,7 +264,7 @@ impl Bench {
         if !a.sim {
             bail!("only the simulated robot is built so far: pass --sim");
         }
-        let config = match &a.config {
+        let mut config = match &a.config {
             Some(p) => RobotConfig::from_file(p)?,
             None => RobotConfig::default(),
         };
@@ -278,7 +277,7 @@ impl Bench {
         let link = Link::open(&link_cfg)
             .await
             .context("opening the Zenoh session")?;
-        let (server, (width, height)) = match &a.models {
+        let (served, (width, height)) = match &a.models {
             Some(dir) => {
                 let pipeline = Pipeline::load(dir)
                     .with_context(|| format!("loading the models in {}", dir.display()))?;
@@ -293,34 +292,34 @@ impl Bench {
                     );
                 }
                 (
-                    Some(PolicyServer::start(&link, &a.policy, pipeline).await?),
+                    InProcess::Models(PolicyServer::start(&link, &a.policy, pipeline).await?),
                     size,
                 )
             }
-            None => (None, (a.width.unwrap_or(320), a.height.unwrap_or(240))),
+            None => {
+                let size = (a.width.unwrap_or(320), a.height.unwrap_or(240));
+                if a.oracle {
+                    let oracle = crate::oracle::OracleServer::start(
+                        &link,
+                        &a.policy,
+                        kubi_operator::expert::ExpertConfig::default(),
+                        config.model,
+                    )
+                    .await?;
+                    (InProcess::Oracle(oracle), size)
+                } else {
+                    (InProcess::Nothing, size)
+                }
+            }
         };
-        let oracle = if a.oracle {
-            Some(
-                crate::oracle::OracleServer::start(
-                    &link,
-                    &a.policy,
-                    kubi_operator::expert::ExpertConfig::default(),
-                    config.model,
-                )
-                .await?,
-            )
-        } else {
-            None
-        };
+        config.width = width;
+        config.height = height;
         Ok(Bench {
             stop: stop.clone(),
             link,
-            server,
-            oracle,
+            served,
             config,
             policy: a.policy.clone(),
-            width,
-            height,
         })
     }
 
@@ -336,10 +335,7 @@ impl Bench {
         position: Option<usize>,
         duration: Option<f64>,
     ) -> Result<PolicyRun> {
-        let mut config = self.config.clone();
-        config.width = self.width;
-        config.height = self.height;
-        let mut setup = SimSetup::desk(&config)?;
+        let mut setup = SimSetup::desk(&self.config)?;
         if let Some(p) = position {
             setup = setup.with_grid_position(p)?;
         }
@@ -352,7 +348,7 @@ impl Bench {
             setup = setup.for_seconds(d);
         }
         let robot = SimRobot::start_with(&self.link, setup, |sim| {
-            if let Some(o) = &self.oracle {
+            if let InProcess::Oracle(o) = &self.served {
                 o.begin_episode(sim);
             }
         })
@@ -364,42 +360,29 @@ impl Bench {
         let motion = robot.motion()?;
         let check = robot.plate_check();
         let apple0 = robot.apple_start();
-        let s = robot.stats().clone();
-        let get = |c: &AtomicU64| c.load(Ordering::Relaxed);
-        let last_error = if get(&s.policy_errors) > 0 {
-            s.policy_last_error.lock().ok().map(|e| e.clone())
-        } else {
-            None
-        };
+        let stats = robot.stats().clone();
         robot.stop()?;
-        if let Some(o) = &self.oracle {
+        if let InProcess::Oracle(o) = &self.served {
             o.end_episode();
         }
         Ok(PolicyRun {
             apple_start: [apple0.x, apple0.y, apple0.z],
             check,
             motion,
-            ticks: get(&s.ticks),
-            overruns: get(&s.overruns),
-            policy_queries: get(&s.policy_queries),
-            policy_replies: get(&s.policy_replies),
-            policy_errors: get(&s.policy_errors),
-            policy_steps: get(&s.policy_steps),
-            policy_uncovered: get(&s.policy_uncovered),
-            policy_ik_failures: get(&s.policy_ik_failures),
-            policy_stalls: get(&s.policy_stalls),
-            last_error,
+            counters: stats.snapshot(),
+            last_error: stats.last_policy_error(),
             interrupted,
         })
     }
 
     /// Stop the in-process server, if any, and close the session.
     pub async fn close(self) -> Result<()> {
-        if let Some(server) = self.server {
-            tokio::task::spawn_blocking(move || server.stop()).await?;
-        }
-        if let Some(oracle) = self.oracle {
-            oracle.stop();
+        match self.served {
+            InProcess::Models(server) => {
+                tokio::task::spawn_blocking(move || server.stop()).await?;
+            }
+            InProcess::Oracle(oracle) => oracle.stop(),
+            InProcess::Nothing => {}
         }
         self.link.close().await?;
         Ok(())

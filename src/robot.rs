@@ -3,11 +3,11 @@
 //! but `--sim` is refused.
 
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use kubi_link::Link;
+use kubi_robot::agent::AgentCounters;
 use kubi_robot::config::{RobotConfig, TimeSetting};
 use kubi_robot::sim::{SimRobot, SimSetup};
 
@@ -39,22 +39,13 @@ pub struct RobotReady {
     pub locators: Vec<String>,
 }
 
-/// What the agent did before it stopped.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct RobotReport {
-    pub ticks: u64,
-    pub states_published: u64,
-    pub frames_published: u64,
-    pub camera_errors: u64,
-    pub overruns: u64,
-}
-
-/// Run the agent with the simulated robot until `stop` is set or the duration passes.
+/// Run the agent with the simulated robot until `stop` is set or the duration passes; what it
+/// did, as its counters at the end.
 pub async fn run(
     a: &RobotArgs,
     stop: &Stop,
     on_ready: impl FnOnce(&RobotReady),
-) -> Result<RobotReport> {
+) -> Result<AgentCounters> {
     if !a.sim {
         bail!(
             "only the simulated robot is built so far: run `kubi robot --sim` (real drivers are not built yet)"
@@ -85,15 +76,8 @@ pub async fn run(
     while !stop.is_set() && !robot.finished() {
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    let s = robot.stats().clone();
+    let stats = robot.stats().clone();
     robot.stop()?;
     link.close().await?;
-    let get = |c: &std::sync::atomic::AtomicU64| c.load(Ordering::Relaxed);
-    Ok(RobotReport {
-        ticks: get(&s.ticks),
-        states_published: get(&s.states_published),
-        frames_published: get(&s.frames_published),
-        camera_errors: get(&s.camera_errors),
-        overruns: get(&s.overruns),
-    })
+    Ok(stats.snapshot())
 }

@@ -34,7 +34,10 @@ async fn demo_puts_the_apple_on_the_plate() {
     // The robot streamed and the operator saw it: frames at a camera-like rate, every one
     // decodable, and a finite camera-to-photon latency.
     let secs = report.session.duration_s;
-    assert!(report.frames_published as f64 / secs > 5.0, "{report:?}");
+    assert!(
+        report.robot.frames_published as f64 / secs > 5.0,
+        "{report:?}"
+    );
     let app = &report.session.app;
     assert_eq!(app.decode_errors, 0);
     assert!(app.frames_shown > 10 && app.commands > 100, "{app:?}");

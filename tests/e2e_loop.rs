@@ -236,9 +236,9 @@ async fn collect_train_export_serve_act() {
     );
     assert!(t0.elapsed() < Duration::from_secs(60));
     // 5 s of 30 Hz frames, one query in flight: a reply per small-model inference (~10 ms).
-    assert!(ran.policy_replies >= 30, "{ran:?}");
-    assert_eq!(ran.policy_errors, 0, "{ran:?}");
-    assert!(ran.policy_steps >= 60, "{ran:?}");
+    assert!(ran.counters.policy_replies >= 30, "{ran:?}");
+    assert_eq!(ran.counters.policy_errors, 0, "{ran:?}");
+    assert!(ran.counters.policy_steps >= 60, "{ran:?}");
     // Trained on demonstrations, the policy's targets are poses the arm can reach and neck
     // motions the expert made: the robot moves.
     assert!(

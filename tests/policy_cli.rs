@@ -44,18 +44,18 @@ async fn kubi_run_executes_the_served_policy() {
     .unwrap();
     let mut started = None;
     let run = kubi::policy::run(&args, &Stop::new(), |b| {
-        started = Some((b.config.robot.clone(), b.width, b.height));
+        started = Some((b.config.robot.clone(), b.config.width, b.config.height));
     })
     .await
     .unwrap();
     // The bench took the models' image size and the configuration's name.
     assert_eq!(started, Some(("run-test".to_owned(), 320, 240)));
-    assert!(run.policy_replies >= 10, "{run:?}");
-    assert_eq!(run.policy_errors, 0, "{run:?}");
-    assert!(run.policy_steps > 0, "{run:?}");
+    assert!(run.counters.policy_replies >= 10, "{run:?}");
+    assert_eq!(run.counters.policy_errors, 0, "{run:?}");
+    assert!(run.counters.policy_steps > 0, "{run:?}");
     assert!(!run.interrupted);
     // 2 s at 125 Hz.
-    assert_eq!(run.ticks, 250, "{run:?}");
+    assert_eq!(run.counters.ticks, 250, "{run:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -93,7 +93,7 @@ async fn kubi_eval_runs_each_grid_position_from_a_fresh_sim() {
         // The apple started in that cell, from a fresh simulator each time.
         assert!((run.apple_start[0] - cell.x).abs() < 1e-9, "{run:?}");
         assert!((run.apple_start[1] - cell.y).abs() < 1e-9, "{run:?}");
-        assert!(run.policy_replies > 0, "{run:?}");
+        assert!(run.counters.policy_replies > 0, "{run:?}");
     }
     // Random-weight test models do not solve the task.
     assert_eq!(report.successes(), 0);
@@ -138,8 +138,8 @@ async fn the_oracle_policy_succeeds_through_the_executor_in_and_out_of_view() {
         let run = t.run.as_ref().unwrap();
         assert!(t.success(), "grid {}: {run:?}", t.position);
         // Every query answered; the neck turned to the apple and back to the plate.
-        assert_eq!(run.policy_errors, 0, "{run:?}");
-        assert_eq!(run.policy_ik_failures, 0, "{run:?}");
+        assert_eq!(run.counters.policy_errors, 0, "{run:?}");
+        assert_eq!(run.counters.policy_ik_failures, 0, "{run:?}");
         assert!(run.motion.neck_rad > 0.05, "{run:?}");
     }
     assert_eq!(report.successes(), 2);

@@ -178,6 +178,54 @@ pub struct AgentStats {
     pub policy_last_error: std::sync::Mutex<String>,
 }
 
+/// The counters of [`AgentStats`] read at one moment, as plain numbers (for reports).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct AgentCounters {
+    pub ticks: u64,
+    pub states_published: u64,
+    pub frames_published: u64,
+    pub camera_errors: u64,
+    pub hardware_errors: u64,
+    pub overruns: u64,
+    pub policy_queries: u64,
+    pub policy_replies: u64,
+    pub policy_errors: u64,
+    pub policy_steps: u64,
+    pub policy_uncovered: u64,
+    pub policy_ik_failures: u64,
+    pub policy_stalls: u64,
+}
+
+impl AgentStats {
+    /// Every counter, read now.
+    pub fn snapshot(&self) -> AgentCounters {
+        let get = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        AgentCounters {
+            ticks: get(&self.ticks),
+            states_published: get(&self.states_published),
+            frames_published: get(&self.frames_published),
+            camera_errors: get(&self.camera_errors),
+            hardware_errors: get(&self.hardware_errors),
+            overruns: get(&self.overruns),
+            policy_queries: get(&self.policy_queries),
+            policy_replies: get(&self.policy_replies),
+            policy_errors: get(&self.policy_errors),
+            policy_steps: get(&self.policy_steps),
+            policy_uncovered: get(&self.policy_uncovered),
+            policy_ik_failures: get(&self.policy_ik_failures),
+            policy_stalls: get(&self.policy_stalls),
+        }
+    }
+
+    /// Why the last failed policy query failed, if any query has failed.
+    pub fn last_policy_error(&self) -> Option<String> {
+        if self.policy_errors.load(Ordering::Relaxed) == 0 {
+            return None;
+        }
+        self.policy_last_error.lock().ok().map(|e| e.clone())
+    }
+}
+
 /// A running agent. Dropping it stops the threads (without waiting); [`AgentHandle::stop`]
 /// stops and joins them.
 #[derive(Debug)]

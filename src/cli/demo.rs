@@ -28,10 +28,10 @@ pub async fn run(a: DemoArgs) -> Result<()> {
     );
     println!(
         "robot: {} states ({:.1} Hz), {} stereo frames ({:.1} Hz) published",
-        report.states_published,
-        report.states_published as f64 / secs,
-        report.frames_published,
-        report.frames_published as f64 / secs
+        report.robot.states_published,
+        report.robot.states_published as f64 / secs,
+        report.robot.frames_published,
+        report.robot.frames_published as f64 / secs
     );
     let r = &report.session.app;
     println!(

@@ -50,7 +50,7 @@ pub async fn run(cmd: PolicyCommand) -> Result<()> {
             let ep = kubi::policy::run(&a, &stop, |b: &Bench| {
                 println!(
                     "kubi run: simulated robot {:?} in policy mode under {:?} (camera {}×{}). Ctrl-C stops.",
-                    b.config.robot, b.policy, b.width, b.height
+                    b.config.robot, b.policy, b.config.width, b.config.height
                 );
             })
             .await?;
@@ -88,8 +88,8 @@ pub async fn run(cmd: PolicyCommand) -> Result<()> {
                         "kubi eval: policy {:?} on the simulated robot, {} grid positions, {seconds} s each (camera {}×{})",
                         b.policy,
                         positions.len(),
-                        b.width,
-                        b.height
+                        b.config.width,
+                        b.config.height
                     );
                 },
                 &mut print,
@@ -117,19 +117,20 @@ fn outcome(ep: &PolicyRun) -> String {
 }
 
 fn summary(ep: &PolicyRun) -> String {
+    let c = &ep.counters;
     format!(
         "{} ticks, {} overruns; policy: {} queries, {} replies, {} errors, {} steps \
          commanded, {} uncovered, {} unreachable arm poses, {} stalls; arm moved {:.3} rad \
          (max joint), tool moved {:.3} m, neck moved {:.3} rad",
-        ep.ticks,
-        ep.overruns,
-        ep.policy_queries,
-        ep.policy_replies,
-        ep.policy_errors,
-        ep.policy_steps,
-        ep.policy_uncovered,
-        ep.policy_ik_failures,
-        ep.policy_stalls,
+        c.ticks,
+        c.overruns,
+        c.policy_queries,
+        c.policy_replies,
+        c.policy_errors,
+        c.policy_steps,
+        c.policy_uncovered,
+        c.policy_ik_failures,
+        c.policy_stalls,
         ep.motion.max_joint_rad,
         ep.motion.tool_m,
         ep.motion.neck_rad,

@@ -11,7 +11,7 @@ use std::sync::Arc;
 
 use kubi_link::Link;
 use kubi_robot_model::RobotModel;
-use kubi_robot_model::kinematics::{LimitsError, Ur5};
+use kubi_robot_model::kinematics::LimitsError;
 use kubi_robot_model::scene::{self, PlateCheck};
 use nalgebra::Vector3;
 
@@ -169,11 +169,6 @@ impl SimRobot {
         self.agent.finished()
     }
 
-    /// The UR5 as mounted in the scene (from MuJoCo's sites).
-    pub fn arm_model(&self) -> Ur5 {
-        self.sim.arm_model()
-    }
-
     /// Where the apple started (world, its centre).
     pub fn apple_start(&self) -> Vector3<f64> {
         self.apple_start
@@ -206,12 +201,6 @@ impl SimRobot {
     /// Stop the agent and wait for its threads; the simulator stays readable.
     pub fn stop(self) -> Result<Sim, SimRobotError> {
         self.agent.stop()?;
-        Ok(self.sim)
-    }
-
-    /// Wait until the agent's loop ends by itself (`max_ticks`).
-    pub fn join(self) -> Result<Sim, SimRobotError> {
-        self.agent.join()?;
         Ok(self.sim)
     }
 }
