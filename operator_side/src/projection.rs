@@ -189,8 +189,7 @@ pub fn head_isometry(head: &HeadPose) -> Isometry3<f64> {
 
 /// The head orientation that looks where a neck at `neck` points its camera.
 pub fn head_orientation_for_neck(neck: &NeckPose) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), neck.yaw)
-        * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), neck.pitch)
+    kubi_protocol::rotation::head_rotation(neck.yaw, neck.pitch)
 }
 
 /// A head pose at `position` looking where a neck at `neck` looks.

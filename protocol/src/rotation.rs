@@ -116,6 +116,14 @@ impl Pose10 {
     }
 }
 
+/// Orientation of the head (x forward, y left, z up) in the neck base frame for a neck at `yaw`
+/// (about +z, positive left) and `pitch` (about the yawed +y, positive down): `Rz(yaw) · Ry(pitch)`.
+/// The operator's head orientation that looks where that neck looks is the same rotation.
+pub fn head_rotation(yaw: f64, pitch: f64) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
+        * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), pitch)
+}
+
 /// Orientation of the camera's optical frame (x right, y down, z forward) in the neck base frame
 /// (x forward, y left, z up) for a neck at `yaw` (about +z, positive left) and `pitch` (about the
 /// yawed +y, positive down): `Rz(yaw) · Ry(pitch) · R_base_optical`.

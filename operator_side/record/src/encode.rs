@@ -18,11 +18,11 @@
 
 use kubi_protocol::camera::Intrinsics;
 use kubi_protocol::messages::{NeckPose, RobotState, StereoFrame};
-use kubi_protocol::rotation::{Pose10, RotationError, base_from_optical};
+use kubi_protocol::rotation::{Pose10, RotationError, base_from_optical, head_rotation};
 use kubi_protocol::validate::ValidationError;
 use kubi_protocol::{Header, Message, MessageKind, PROTOCOL_VERSION};
-use kubi_robot_model::RobotModel;
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use kubi_robot_model::{Eye, RobotModel};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use prost::Message as _;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
@@ -238,18 +238,10 @@ pub fn transforms(
     let pivot = model.neck_base();
     let head = Isometry3::from_parts(
         Translation3::identity(),
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), s.neck.yaw)
-            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), s.neck.pitch),
+        head_rotation(s.neck.yaw, s.neck.pitch),
     );
     let optical = UnitQuaternion::from_rotation_matrix(&base_from_optical());
-    let offset = model.head.camera_offset;
-    let half_baseline = model.head.stereo_baseline_m / 2.0;
-    let eye = |lateral: f64| {
-        Isometry3::from_parts(
-            Translation3::new(offset[0], offset[1] + lateral, offset[2]),
-            optical,
-        )
-    };
+    let eye = |eye: Eye| Isometry3::from_parts(Translation3::from(model.eye_offset(eye)), optical);
     let tool = Pose10::from_array(&s.ee_pose)
         .map_err(CodecError::Pose)?
         .isometry();
@@ -257,17 +249,12 @@ pub fn transforms(
         transforms: vec![
             transform(stamp_ns, frames::WORLD, frames::NECK_BASE, &pivot),
             transform(stamp_ns, frames::NECK_BASE, frames::HEAD, &head),
-            transform(
-                stamp_ns,
-                frames::HEAD,
-                frames::CAMERA_LEFT,
-                &eye(half_baseline),
-            ),
+            transform(stamp_ns, frames::HEAD, frames::CAMERA_LEFT, &eye(Eye::Left)),
             transform(
                 stamp_ns,
                 frames::HEAD,
                 frames::CAMERA_RIGHT,
-                &eye(-half_baseline),
+                &eye(Eye::Right),
             ),
             transform(stamp_ns, frames::WORLD, frames::ARM_BASE, &model.arm_base()),
             transform(stamp_ns, frames::WORLD, frames::TOOL, &tool),

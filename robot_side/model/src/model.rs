@@ -13,7 +13,7 @@
 
 use kubi_protocol::geometry::STEREO_BASELINE_M;
 use kubi_protocol::messages::NeckPose;
-use kubi_protocol::rotation::neck_camera_rotation;
+use kubi_protocol::rotation::{head_rotation, neck_camera_rotation};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -115,18 +115,22 @@ impl RobotModel {
     /// World pose of an eye's optical frame (x right, y down, z forward; OpenCV) at neck pose
     /// `neck`. The neck base frame is aligned with the world.
     pub fn camera_pose(&self, neck: &NeckPose, eye: Eye) -> Isometry3<f64> {
-        let head = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), neck.yaw)
-            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), neck.pitch);
-        let c = self.head.camera_offset;
-        let offset = Vector3::new(
-            c[0],
-            c[1] + eye.side() * self.head.stereo_baseline_m / 2.0,
-            c[2],
-        );
-        let position = Vector3::from(self.head.neck_pivot) + head * offset;
+        let position = Vector3::from(self.head.neck_pivot)
+            + head_rotation(neck.yaw, neck.pitch) * self.eye_offset(eye);
         let rotation =
             UnitQuaternion::from_rotation_matrix(&neck_camera_rotation(neck.yaw, neck.pitch));
         Isometry3::from_parts(Translation3::from(position), rotation)
+    }
+
+    /// An eye's optical centre in the head frame (after yaw and pitch; x forward, y left, z up):
+    /// the camera's midpoint, then half the baseline to the eye's side.
+    pub fn eye_offset(&self, eye: Eye) -> Vector3<f64> {
+        let c = self.head.camera_offset;
+        Vector3::new(
+            c[0],
+            c[1] + eye.side() * self.head.stereo_baseline_m / 2.0,
+            c[2],
+        )
     }
 
     /// The neck base frame in the world: at the pivot, axes aligned with the world.
