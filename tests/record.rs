@@ -471,18 +471,13 @@ fn frame(seq: u64) -> StereoFrame {
     }
 }
 
-/// A robot model file for `kubi record --robot-model`: the sim desk's numbers but the neck
-/// pivot 13 cm higher.
-const ROBOT_MODEL_TOML: &str = r#"
-[arm]
-base_position = [0.25, -0.51, 0.97]
-base_yaw = 3.141592653589793
-tool_length = 0.145
-[head]
-neck_pivot = [0.0, 0.0, 1.40]
-camera_offset = [0.06, 0.0, 0.08]
-stereo_baseline_m = 0.063
-"#;
+/// A robot model file for `kubi record --robot-model`: the sim desk's body but the neck pivot
+/// 13 cm higher.
+fn robot_model_toml() -> String {
+    let mut model = kubi_robot_model::RobotModel::desk();
+    model.head.neck_pivot[2] = 1.40;
+    toml::to_string(&model).unwrap()
+}
 
 /// `kubi record --robot-model` refuses a file with an unknown key before it connects, naming
 /// the file and the key.
@@ -492,7 +487,7 @@ fn a_robot_model_file_with_a_typo_is_refused() {
     let file = dir.path().join("typo.toml");
     std::fs::write(
         &file,
-        ROBOT_MODEL_TOML.replace("tool_length", "tool_lenght"),
+        robot_model_toml().replace("tool_length", "tool_lenght"),
     )
     .unwrap();
     let (ok, out) = kubi(&[
@@ -535,7 +530,7 @@ async fn a_recorder_killed_mid_episode_leaves_a_file_that_repair_salvages() {
     let at = link.locators().await;
     // This robot's neck sits 13 cm higher than the sim's: its /tf must say so.
     let model_file = dir.path().join("robot-model.toml");
-    std::fs::write(&model_file, ROBOT_MODEL_TOML).unwrap();
+    std::fs::write(&model_file, robot_model_toml()).unwrap();
     let mut child = Command::new(env!("CARGO_BIN_EXE_kubi"))
         .args(["record", "--robot", robot, "--start", "--task", "kill-test"])
         .args(["--apple", "0.5,-0.2,0.755", "--mode", "no-neck", "--out"])

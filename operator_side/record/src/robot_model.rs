@@ -36,22 +36,25 @@ mod tests {
     use super::*;
     use std::error::Error as _;
 
-    const DESK: &str = r#"
-        [arm]
-        base_position = [0.25, -0.51, 0.97]
-        base_yaw = 3.141592653589793
-        tool_length = 0.145
-        [head]
-        neck_pivot = [0.0, 0.0, 1.27]
-        camera_offset = [0.06, 0.0, 0.08]
-        stereo_baseline_m = 0.063
-    "#;
+    /// The example file in this module's header.
+    fn documented_file() -> String {
+        include_str!("robot_model.rs")
+            .lines()
+            .skip_while(|l| !l.starts_with("//! ```toml"))
+            .skip(1)
+            .take_while(|l| !l.starts_with("//! ```"))
+            .map(|l| l.trim_start_matches("//!").trim_start())
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
 
     #[test]
     fn the_documented_file_is_the_desk_model_and_typos_are_refused() {
+        let desk_file = documented_file();
+        assert!(desk_file.contains("[head]"), "{desk_file}");
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("robot-model.toml");
-        std::fs::write(&path, DESK).unwrap();
+        std::fs::write(&path, &desk_file).unwrap();
         let model = read_robot_model(&path).unwrap();
         let desk = RobotModel::desk();
         assert_eq!(model.head, desk.head);
@@ -61,13 +64,13 @@ mod tests {
             assert!((a - b).abs() < 1e-12);
         }
 
-        std::fs::write(&path, DESK.replace("neck_pivot", "neck_pivto")).unwrap();
+        std::fs::write(&path, desk_file.replace("neck_pivot", "neck_pivto")).unwrap();
         let e = read_robot_model(&path).unwrap_err();
         assert!(matches!(e, RecordError::RobotModel { .. }));
         assert!(e.to_string().contains("robot-model.toml"), "{e}");
         assert!(e.source().unwrap().to_string().contains("neck_pivto"));
 
-        std::fs::write(&path, DESK.replace("tool_length = 0.145", "")).unwrap();
+        std::fs::write(&path, desk_file.replace("tool_length = 0.145", "")).unwrap();
         assert!(matches!(
             read_robot_model(&path),
             Err(RecordError::RobotModel { .. })
