@@ -19,13 +19,25 @@ use kubi_link::Delivery;
 use kubi_protocol::keys::{PolicyKeys, RobotKeys};
 use kubi_protocol::messages::{Observation, PolicyOutput, RobotState, StereoFrame};
 
+#[derive(Debug, clap::Parser)]
+struct Cli {
+    #[command(flatten)]
+    net: common::Net,
+    /// The served policy's name (`kubi/policy/<name>`).
+    #[arg(long, default_value = "neck")]
+    policy: String,
+    /// How many queries to send.
+    #[arg(long, default_value_t = 3)]
+    count: u32,
+}
+
 #[tokio::main]
 async fn main() -> Result<()> {
-    let args = common::Args::parse(&["policy", "count"])?;
-    let policy = PolicyKeys::new(&args.get("policy", "neck".to_owned())?)?;
-    let count: u32 = args.get("count", 3)?;
-    let link = args.open().await?;
-    let keys = RobotKeys::new(&args.robot)?;
+    let args = <Cli as clap::Parser>::parse();
+    let policy = PolicyKeys::new(&args.policy)?;
+    let count = args.count;
+    let link = args.net.open().await?;
+    let keys = RobotKeys::new(&args.net.robot)?;
     let states = link
         .subscribe::<RobotState>(&keys.state(), Delivery::Latest)
         .await?;

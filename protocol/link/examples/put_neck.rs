@@ -31,15 +31,24 @@ async fn state(states: &Subscriber<RobotState>, label: &str) -> Result<RobotStat
     Ok(s)
 }
 
+#[derive(Debug, clap::Parser)]
+struct Cli {
+    #[command(flatten)]
+    net: common::Net,
+    /// Yaw change to turn by and back, rad (at most ±0.3).
+    #[arg(long, default_value_t = 0.2, allow_negative_numbers = true)]
+    yaw: f64,
+}
+
 #[tokio::main]
 async fn main() -> Result<()> {
-    let args = common::Args::parse(&["yaw"])?;
-    let delta: f64 = args.get("yaw", 0.2)?;
+    let args = <Cli as clap::Parser>::parse();
+    let delta = args.yaw;
     if delta.is_nan() || delta.abs() > MAX_DELTA {
         bail!("--yaw {delta}: at most ±{MAX_DELTA} rad in this example");
     }
-    let link = args.open().await?;
-    let keys = RobotKeys::new(&args.robot)?;
+    let link = args.net.open().await?;
+    let keys = RobotKeys::new(&args.net.robot)?;
     let states = link
         .subscribe::<RobotState>(&keys.state(), Delivery::Latest)
         .await?;
@@ -50,7 +59,7 @@ async fn main() -> Result<()> {
         bail!(
             "nobody subscribes to {} (is robot {:?} up?)",
             keys.command(),
-            args.robot
+            args.net.robot
         );
     }
     let start = state(&states, "start").await?;

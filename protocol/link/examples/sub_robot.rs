@@ -16,12 +16,21 @@ use kubi_protocol::jpeg::{DecodeLimits, JpegCodec};
 use kubi_protocol::keys::RobotKeys;
 use kubi_protocol::messages::{RobotState, StereoFrame};
 
+#[derive(Debug, clap::Parser)]
+struct Cli {
+    #[command(flatten)]
+    net: common::Net,
+    /// How long to watch, seconds.
+    #[arg(long, default_value_t = 5)]
+    seconds: u32,
+}
+
 #[tokio::main]
 async fn main() -> Result<()> {
-    let args = common::Args::parse(&["seconds"])?;
-    let seconds: u32 = args.get("seconds", 5)?;
-    let link = args.open().await?;
-    let keys = RobotKeys::new(&args.robot)?;
+    let args = <Cli as clap::Parser>::parse();
+    let seconds = args.seconds;
+    let link = args.net.open().await?;
+    let keys = RobotKeys::new(&args.net.robot)?;
     // State: the newest sample is all a viewer needs; frames likewise (decode the latest only).
     let states = link
         .subscribe::<RobotState>(&keys.state(), Delivery::Latest)

@@ -1,64 +1,23 @@
-//! The command line the examples share: `--connect ENDPOINT` (repeatable), `--robot NAME` and
-//! a few `--name value` options of each example. It opens a peer session that only connects
+//! What the examples share: `--connect ENDPOINT` (repeatable) and `--robot NAME`, flattened
+//! into each example's clap arguments. It opens a peer session that only connects
 //! (it listens nowhere) with multicast scouting off, so an example reaches exactly the
 //! endpoints it is given. Not an example itself (a folder without `main.rs`).
-
-use std::collections::HashMap;
 
 use anyhow::{Context, Result, bail};
 use kubi_link::{Link, LinkConfig, SessionMode};
 
-/// The parsed command line.
-#[derive(Debug)]
-pub struct Args {
-    /// Zenoh endpoints to connect to, e.g. `tcp/127.0.0.1:7447`.
+/// Where the robot (and the policy server) are.
+#[derive(Debug, clap::Args)]
+pub struct Net {
+    /// Zenoh endpoint to connect to, e.g. `tcp/127.0.0.1:7447` (repeatable).
+    #[arg(long, value_name = "ENDPOINT", required = true)]
     pub connect: Vec<String>,
     /// The robot's name (its keys live under `kubi/<robot>/`).
+    #[arg(long, default_value = "sim")]
     pub robot: String,
-    options: HashMap<String, String>,
 }
 
-impl Args {
-    /// Parse `std::env::args`; `known` are the example's own options (each takes a value).
-    pub fn parse(known: &[&str]) -> Result<Args> {
-        let mut a = Args {
-            connect: Vec::new(),
-            robot: "sim".to_owned(),
-            options: HashMap::new(),
-        };
-        let mut it = std::env::args().skip(1);
-        while let Some(flag) = it.next() {
-            let name = flag.strip_prefix("--").unwrap_or(&flag).to_owned();
-            let value = it.next().with_context(|| format!("{flag} needs a value"))?;
-            match name.as_str() {
-                "connect" => a.connect.push(value),
-                "robot" => a.robot = value,
-                n if known.contains(&n) => {
-                    a.options.insert(name, value);
-                }
-                _ => bail!(
-                    "unknown option {flag} (--connect ENDPOINT, --robot NAME, --{})",
-                    known.join(", --")
-                ),
-            }
-        }
-        if a.connect.is_empty() {
-            bail!("give the robot's endpoint: --connect tcp/127.0.0.1:7447");
-        }
-        Ok(a)
-    }
-
-    /// Option `name` parsed, or `default`.
-    pub fn get<T: std::str::FromStr>(&self, name: &str, default: T) -> Result<T>
-    where
-        T::Err: std::error::Error + Send + Sync + 'static,
-    {
-        match self.options.get(name) {
-            Some(v) => v.parse().with_context(|| format!("--{name} {v}")),
-            None => Ok(default),
-        }
-    }
-
+impl Net {
     /// Open the session: a peer that connects to `--connect` and listens nowhere, no scouting.
     pub async fn open(&self) -> Result<Link> {
         let config = LinkConfig {
