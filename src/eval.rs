@@ -205,6 +205,7 @@ pub fn policy_hash(a: &RobotPolicyArgs) -> Result<String> {
         return Ok("oracle".to_owned());
     }
     match &a.models {
+        Some(dir) if a.oracle_neck => Ok(format!("oracle-neck+{}", model_hash(dir)?)),
         Some(dir) => model_hash(dir),
         None => Ok(format!("remote:{}", a.policy)),
     }
@@ -382,6 +383,7 @@ fn to_record(
         trial: p.trial,
         jitter: a.jitter,
         seconds: a.seconds,
+        arm_window: Some(a.robot.arm_window),
         apple_start: run.apple_start,
         in_view: p.in_view,
         rest_visibility: p.rest_visibility.map(|v| visibility_name(v).to_owned()),
@@ -436,6 +438,18 @@ pub async fn eval(
                     .iter()
                     .zip(p.apple)
                     .all(|(x, y)| (x - y).abs() < 1e-9);
+                if r.arm_window() != a.robot.arm_window {
+                    bail!(
+                        "{}: grid {} seed {} trial {} was run with --arm-window {}; this run \
+                         would use {}: use another --out",
+                        file.as_ref().map_or(Path::new(""), |f| f.path()).display(),
+                        p.position,
+                        p.seed,
+                        p.trial,
+                        r.arm_window(),
+                        a.robot.arm_window,
+                    );
+                }
                 if r.seconds != a.seconds || !same_place {
                     bail!(
                         "{}: grid {} seed {} trial {} was run with --seconds {} and the apple at \
@@ -459,10 +473,16 @@ pub async fn eval(
     // Gaze lines need a learned policy served here (the oracle is not one; a remote server's
     // replies are not seen); opening the file drops lines of trials not in trials.jsonl.
     let mut gaze_file = match (&file, &a.out, &a.robot.models) {
-        (Some(f), Some(dir), Some(_)) => Some(GazeFile::open(dir, f.keys())?),
+        (Some(f), Some(dir), Some(_)) if !a.robot.oracle_neck => {
+            Some(GazeFile::open(dir, f.keys())?)
+        }
         _ => None,
     };
-    let mut no_gaze = match (&file, a.robot.oracle, &a.robot.models) {
+    let mut no_gaze = match (
+        &file,
+        a.robot.oracle || a.robot.oracle_neck,
+        &a.robot.models,
+    ) {
         (None, ..) => None,
         (Some(_), true, _) => Some("the oracle is not a learned policy".to_owned()),
         (Some(_), false, None) => {

@@ -11,6 +11,12 @@
 //! entries are the 10-D pose (world frame, as `RobotState::ee_pose`) of the expert's joints; neck
 //! entries are deltas from the neck pose at the observation's capture.
 //!
+//! **With the neck only** ([`OracleServer::start_with`] given a model pipeline, `kubi eval
+//! --models DIR --oracle-neck`): the models answer each observation (arm chunk, gaze), and
+//! only the neck chunk is replaced by the expert's. A diagnosis, not a policy: it tells a
+//! failure of ACT and the gaze nets from one of the neck net (issue #12); its hash in
+//! `trials.jsonl` says `oracle-neck+<model hash>`.
+//!
 //! Must not: be mistaken for a learned policy (its name says oracle in every report), or run
 //! anywhere but against a simulator (it needs the ground truth).
 
@@ -19,6 +25,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use anyhow::{Context, Result};
 use kubi_link::{Link, QueryServer};
 // The chunk lengths of the model contract (ACT's 50 arm poses, the paper's 10 neck deltas).
+use kubi_models::Pipeline;
 use kubi_models::manifest::{ARM_CHUNK, NECK_CHUNK};
 use kubi_operator::expert::{Expert, ExpertConfig};
 use kubi_protocol::keys::PolicyKeys;
@@ -33,6 +40,14 @@ use nalgebra::Vector3;
 struct Episode {
     sim: Sim,
     expert: Option<(u64, Expert)>,
+}
+
+/// What a query is answered from.
+struct Source {
+    cfg: ExpertConfig,
+    model: RobotModel,
+    /// The models that give the arm chunk and the gaze (`None`: the expert gives all).
+    pipeline: Option<Pipeline>,
 }
 
 /// A running oracle policy server. Give it each episode's simulator with
@@ -58,6 +73,18 @@ impl OracleServer {
         cfg: ExpertConfig,
         model: RobotModel,
     ) -> Result<OracleServer> {
+        Self::start_with(link, name, cfg, model, None).await
+    }
+
+    /// [`OracleServer::start`], and with `pipeline` the oracle gives only the neck chunk: the
+    /// arm chunk and the gaze are the models' answer to the same observation.
+    pub async fn start_with(
+        link: &Link,
+        name: &str,
+        cfg: ExpertConfig,
+        model: RobotModel,
+        pipeline: Option<Pipeline>,
+    ) -> Result<OracleServer> {
         let keys = PolicyKeys::new(name)?;
         let server: QueryServer<Observation, PolicyOutput> = link
             .serve(&keys.query(), 16)
@@ -66,16 +93,22 @@ impl OracleServer {
         let token = link.liveliness_token(&keys.alive()).await?;
         let episode: Arc<Mutex<Option<Episode>>> = Arc::new(Mutex::new(None));
         let ep = episode.clone();
+        let mut source = Source {
+            cfg,
+            model,
+            pipeline,
+        };
         let task = tokio::spawn(async move {
             while let Some(q) = server.recv().await {
                 let t0 = now_ns();
-                let answer = {
+                // The models' run is CPU work of up to a few hundred ms: off the async workers.
+                let answer = tokio::task::block_in_place(|| {
                     let mut guard = ep.lock().unwrap_or_else(PoisonError::into_inner);
                     match guard.as_mut() {
-                        Some(e) => answer(e, &cfg, &model, &q.request.msg),
+                        Some(e) => answer(e, &mut source, &q.request.msg),
                         None => Err("no episode: the oracle has no simulator to look at".into()),
                     }
-                };
+                });
                 // A refusal (no episode yet, or the expert's IK failed) reaches the robot as
                 // a failed query: it counts it and holds, as it would for any server error.
                 let stamp = now_ns();
@@ -116,8 +149,22 @@ impl OracleServer {
     }
 }
 
+/// The answer to one observation: the expert's chunks, or the models' with the expert's neck.
+fn answer(e: &mut Episode, src: &mut Source, obs: &Observation) -> Result<PolicyOutput, String> {
+    let expert = expert_answer(e, &src.cfg, &src.model, obs)?;
+    match src.pipeline.as_mut() {
+        None => Ok(expert),
+        Some(pipeline) => {
+            let mut out = kubi_models::server::infer(pipeline, obs)
+                .map_err(|(kind, msg)| format!("models ({}): {msg}", kind.code()))?;
+            out.neck_chunk = expert.neck_chunk;
+            Ok(out)
+        }
+    }
+}
+
 /// The expert's chunks for one observation.
-fn answer(
+fn expert_answer(
     e: &mut Episode,
     cfg: &ExpertConfig,
     model: &RobotModel,

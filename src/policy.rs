@@ -77,6 +77,16 @@ pub struct RobotPolicyArgs {
     /// not a learned policy).
     #[arg(long)]
     pub oracle: bool,
+    /// Diagnosis, not a learned policy: with `--models`, the models give the arm chunk and the
+    /// gaze but the neck chunk is the scripted expert's (the oracle's), to tell ACT's and the
+    /// gaze nets' failures from the neck net's. Simulator only; one server per job.
+    #[arg(long, requires = "models")]
+    pub oracle_neck: bool,
+    /// Most arm chunks the robot's temporal ensemble averages per step: 50 (every chunk that
+    /// covers the step, ACT's own) by default; the paper's 10 froze a learned ACT at rest
+    /// (docs/experiment.md, session 7).
+    #[arg(long, default_value_t = kubi_robot::executor::ARM_WINDOW, value_parser = parse_window)]
+    pub arm_window: usize,
     /// Per-eye camera size; must be the models' image size (default: the size in the
     /// manifest with `--models`, else 320×240, the test models').
     #[arg(long)]
@@ -103,6 +113,19 @@ pub struct RunArgs {
     /// task's success test.
     #[arg(long)]
     pub position: Option<usize>,
+}
+
+/// `--arm-window`: 1 ..= the arm chunk's 50 entries.
+fn parse_window(s: &str) -> Result<usize, String> {
+    let n: usize = s.parse().map_err(|e| format!("{e}"))?;
+    if (1..=kubi_models::manifest::ARM_CHUNK).contains(&n) {
+        Ok(n)
+    } else {
+        Err(format!(
+            "must be 1..={} (the arm chunk's length)",
+            kubi_models::manifest::ARM_CHUNK
+        ))
+    }
 }
 
 fn default_name(dir: &std::path::Path) -> String {
@@ -289,6 +312,8 @@ pub struct Bench {
     pub config: RobotConfig,
     /// The served policy's name.
     pub policy: String,
+    /// The robot's arm ensemble window (`--arm-window`).
+    pub arm_window: usize,
 }
 
 /// One answer of an in-process model server, as its [`kubi_models::server::AnswerHook`] saw it.
@@ -459,9 +484,11 @@ impl Bench {
         let mut replies = Vec::new();
         let (width, height) = match &a.models {
             Some(dir) => {
-                let per_job = !options.shared_server && options.mode == Mode::Deterministic;
+                // The expert of `--oracle-neck` answers from its own job's simulator.
+                let per_job = a.oracle_neck
+                    || (!options.shared_server && options.mode == Mode::Deterministic);
                 // A server answering several jobs cannot tell whose an observation is.
-                if per_job || jobs == 1 {
+                if (per_job || jobs == 1) && !a.oracle_neck {
                     replies = (0..jobs).map(|_| ReplyLog::default()).collect();
                 }
                 let max_batch = match options.mode {
@@ -498,16 +525,29 @@ impl Bench {
                     } else {
                         a.policy.clone()
                     };
-                    served.push(InProcess::Models(
-                        PolicyServer::start_observed(
-                            &link,
-                            &name,
-                            pipeline,
-                            kubi_models::server::ServerOptions { max_batch },
-                            replies.get(k).map(reply_logger),
+                    served.push(if a.oracle_neck {
+                        InProcess::Oracle(
+                            crate::oracle::OracleServer::start_with(
+                                &link,
+                                &name,
+                                kubi_operator::expert::ExpertConfig::default(),
+                                config.model,
+                                Some(pipeline),
+                            )
+                            .await?,
                         )
-                        .await?,
-                    ));
+                    } else {
+                        InProcess::Models(
+                            PolicyServer::start_observed(
+                                &link,
+                                &name,
+                                pipeline,
+                                kubi_models::server::ServerOptions { max_batch },
+                                replies.get(k).map(reply_logger),
+                            )
+                            .await?,
+                        )
+                    });
                 }
                 size.unwrap_or((320, 240))
             }
@@ -541,6 +581,7 @@ impl Bench {
             options,
             config,
             policy: a.policy.clone(),
+            arm_window: a.arm_window,
         })
     }
 
@@ -618,6 +659,7 @@ impl Bench {
         let mut client = PolicyClient {
             start_in_policy: true,
             wait_for_replies: deterministic,
+            arm_window: self.arm_window,
             ..PolicyClient::new(&policy)
         };
         if deterministic {

@@ -6,9 +6,9 @@
 //! to preprocessing, geometry, crops, the ensemble, the IK or the executor that breaks the
 //! learned policy fails here. Deterministic: the same commit gives the same outcomes.
 //!
-//! **Ignored for now**: the committed model does not succeed yet (0 of 6 in the first trials of
-//! the protocol, docs/experiment.md says why and what was tried). The test is the target the
-//! next model must meet; run it with `cargo test --test learned_policy -- --ignored`.
+//! The committed model (session 7: run A's ACT and gaze nets with a neck net that also takes the
+//! predicted gaze; docs/experiment.md) is the first to meet it. It takes about a minute and a
+//! half on two cores.
 
 use std::path::PathBuf;
 
@@ -20,7 +20,6 @@ fn models() -> PathBuf {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "the committed cpu-profile model does not succeed yet (issue #12, docs/experiment.md)"]
 async fn the_committed_with_neck_model_picks_the_apple_in_and_out_of_view() {
     let dir = models();
     assert!(
@@ -29,6 +28,15 @@ async fn the_committed_with_neck_model_picks_the_apple_in_and_out_of_view() {
         dir.display()
     );
     let dir = dir.to_string_lossy().into_owned();
+    // Loopback on a port of the system's choosing (never the default 7447).
+    let tmp = tempfile::tempdir().unwrap();
+    let config = tmp.path().join("robot.toml");
+    std::fs::write(
+        &config,
+        "robot = \"regression\"\n[link]\nlisten = [\"tcp/127.0.0.1:0\"]\n",
+    )
+    .unwrap();
+    let config = config.to_string_lossy().into_owned();
     // Grid 1 and 2 start out of view at the rest pose (scene::out_of_view), 20 and 27 in view;
     // each apple at its cell's centre.
     let args: EvalArgs = kubi::parse_args(&[
@@ -49,6 +57,8 @@ async fn the_committed_with_neck_model_picks_the_apple_in_and_out_of_view() {
         "25",
         "--jobs",
         "2",
+        "--config",
+        &config,
     ])
     .unwrap();
     let report = kubi::eval::eval(&args, &Stop::new(), |_| {}, &mut |t, _| println!("{t:?}"))

@@ -15,11 +15,25 @@ use serde::{Deserialize, Serialize};
 use crate::crop::{RESIZE, check_image_size, crop_for_width};
 use crate::gaze::GRID;
 
-/// The contract version this crate implements (`kubi_train.contract.CONTRACT_VERSION`). 3: the
-/// crop side is [`crop_for_width`] of the image width (the paper's 224 of 1280), not a fixed 224;
-/// 2: every graph's first axis is a dynamic batch axis ([`BATCH_AXIS`] in the shapes); 1 had
-/// batch 1.
-pub const CONTRACT_VERSION: u32 = 3;
+/// The contract version this crate implements (`kubi_train.contract.CONTRACT_VERSION`). 4: the
+/// neck graph may take a third input, `gaze` (`[B, 4]` px, the pipeline's predicted gaze of
+/// both eyes: [`NeckInputs::ImagesAndGaze`]); 3: the crop side is [`crop_for_width`] of the
+/// image width (the paper's 224 of 1280), not a fixed 224; 2: every graph's first axis is a
+/// dynamic batch axis ([`BATCH_AXIS`] in the shapes); 1 had batch 1.
+pub const CONTRACT_VERSION: u32 = 4;
+/// The oldest contract version this crate still loads: 3 differs from 4 only in that its neck
+/// graph takes the two images alone, which 4 allows too.
+pub const OLDEST_CONTRACT_VERSION: u32 = 3;
+
+/// What the neck graph takes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NeckInputs {
+    /// The two full images (the paper's neck net).
+    Images,
+    /// The two full images and the predicted gaze, `[B, 4]` px (`x_l, y_l, x_r, y_r`, as ACT's
+    /// state has it; contract 4).
+    ImagesAndGaze,
+}
 
 /// The batch axis as the manifest writes it: any size (ONNX's dynamic dimension).
 pub const BATCH_AXIS: i64 = -1;
@@ -67,8 +81,9 @@ pub enum ManifestError {
         source: serde_json::Error,
     },
     #[error(
-        "manifest has contract version {found}, this build reads version {supported}: re-export \
-         the models with this version's kubi_train"
+        "manifest has contract version {found}, this build reads versions {oldest} to \
+         {supported}: re-export the models with this version's kubi_train",
+        oldest = OLDEST_CONTRACT_VERSION
     )]
     Version { found: u32, supported: u32 },
     #[error("manifest field {field}: {reason}")]
@@ -174,6 +189,11 @@ fn tensor(name: &str, shape: &[i64], dtype: DType) -> TensorSpec {
 /// The graphs the contract expects for a variant and image size (`kubi_train.export.graph_specs`);
 /// the crops are `crop_for_width(image.width)` square.
 pub fn expected_graphs(variant: Variant, image: ImageSize) -> Graphs {
+    expected_graphs_with(variant, image, NeckInputs::Images)
+}
+
+/// [`expected_graphs`] with the neck graph taking `neck` (ignored for the no-neck variant).
+pub fn expected_graphs_with(variant: Variant, image: ImageSize, neck: NeckInputs) -> Graphs {
     let b = BATCH_AXIS;
     let full = [b, i64::from(image.height), i64::from(image.width), 3];
     let side = i64::from(crop_for_width(image.width));
@@ -211,10 +231,16 @@ pub fn expected_graphs(variant: Variant, image: ImageSize) -> Graphs {
         neck: (variant == Variant::Neck).then(|| {
             spec(
                 "neck.onnx",
-                vec![
-                    tensor("left", &full, DType::Uint8),
-                    tensor("right", &full, DType::Uint8),
-                ],
+                {
+                    let mut inputs = vec![
+                        tensor("left", &full, DType::Uint8),
+                        tensor("right", &full, DType::Uint8),
+                    ];
+                    if neck == NeckInputs::ImagesAndGaze {
+                        inputs.push(tensor("gaze", &[b, 4], DType::Float32));
+                    }
+                    inputs
+                },
                 vec![tensor(
                     "neck_chunk",
                     &[b, NECK_CHUNK as i64, NECK_DIM as i64],
@@ -259,7 +285,8 @@ impl Manifest {
         let found = raw
             .get("contract_version")
             .and_then(serde_json::Value::as_u64);
-        if let Some(v) = found.filter(|&v| v != u64::from(CONTRACT_VERSION)) {
+        let supported = u64::from(OLDEST_CONTRACT_VERSION)..=u64::from(CONTRACT_VERSION);
+        if let Some(v) = found.filter(|v| !supported.contains(v)) {
             return Err(ManifestError::Version {
                 found: u32::try_from(v).unwrap_or(u32::MAX),
                 supported: CONTRACT_VERSION,
@@ -274,7 +301,7 @@ impl Manifest {
     }
 
     pub fn validate(&self) -> Result<(), ManifestError> {
-        if self.contract_version != CONTRACT_VERSION {
+        if !(OLDEST_CONTRACT_VERSION..=CONTRACT_VERSION).contains(&self.contract_version) {
             return Err(ManifestError::Version {
                 found: self.contract_version,
                 supported: CONTRACT_VERSION,
@@ -340,7 +367,16 @@ impl Manifest {
                 ),
             ));
         }
-        let want = expected_graphs(self.variant, self.image);
+        let want = expected_graphs_with(self.variant, self.image, self.neck_inputs());
+        if self.contract_version < 4 && self.neck_inputs() == NeckInputs::ImagesAndGaze {
+            return Err(invalid(
+                "graphs.neck.inputs",
+                format!(
+                    "a gaze input needs contract 4 (this manifest says {})",
+                    self.contract_version
+                ),
+            ));
+        }
         for ((name, got), (_, want)) in self.graph_list().into_iter().zip(want.list()) {
             if got.file.contains(['/', '\\']) || got.file.starts_with('.') || got.file.is_empty() {
                 return Err(invalid(
@@ -371,6 +407,17 @@ impl Manifest {
 
     pub fn state_dim(&self) -> usize {
         state_dim(self.variant)
+    }
+
+    /// What the neck graph takes: the gaze too when its third input is named `gaze` (whether
+    /// that input is exactly the contract's is [`Manifest::validate`]'s check).
+    pub fn neck_inputs(&self) -> NeckInputs {
+        match &self.graphs.neck {
+            Some(g) if g.inputs.get(2).is_some_and(|t| t.name == "gaze") => {
+                NeckInputs::ImagesAndGaze
+            }
+            _ => NeckInputs::Images,
+        }
     }
 }
 
@@ -440,15 +487,15 @@ mod tests {
     #[test]
     fn version_mismatch_is_reported_first() {
         let e = edit(|v| {
-            v["contract_version"] = 4.into();
+            v["contract_version"] = 5.into();
             v["future_field"] = 1.into();
         });
         assert!(
             matches!(
                 e,
                 Err(ManifestError::Version {
-                    found: 4,
-                    supported: 3
+                    found: 5,
+                    supported: 4
                 })
             ),
             "{e:?}"
@@ -463,16 +510,55 @@ mod tests {
                 e,
                 Err(ManifestError::Version {
                     found: 2,
-                    supported: 3
+                    supported: 4
                 })
             ),
             "{e:?}"
         );
         let msg = e.unwrap_err().to_string();
         assert!(
-            msg.contains("version 2") && msg.contains("version 3"),
+            msg.contains("version 2") && msg.contains("versions 3 to 4"),
             "{msg}"
         );
+    }
+
+    fn field(r: Result<Manifest, ManifestError>) -> String {
+        match r {
+            Err(ManifestError::Invalid { field, .. }) => field,
+            other => panic!("expected Invalid, got {other:?}"),
+        }
+    }
+
+    fn with_gaze_neck(version: u32) -> Manifest {
+        let mut m = good(Variant::Neck);
+        m.contract_version = version;
+        m.graphs = expected_graphs_with(Variant::Neck, m.image, NeckInputs::ImagesAndGaze);
+        m
+    }
+
+    #[test]
+    fn a_neck_with_the_gaze_input_needs_contract_4_and_the_exact_tensor() {
+        let m = reparse(&with_gaze_neck(4)).unwrap();
+        assert_eq!(m.neck_inputs(), NeckInputs::ImagesAndGaze);
+        assert_eq!(good(Variant::Neck).neck_inputs(), NeckInputs::Images);
+        assert_eq!(good(Variant::NoNeck).neck_inputs(), NeckInputs::Images);
+        // Contract 3, the images alone: still read.
+        let mut old = good(Variant::Neck);
+        old.contract_version = 3;
+        assert_eq!(reparse(&old).unwrap().neck_inputs(), NeckInputs::Images);
+        // Contract 3 with a gaze input: that is 4's.
+        assert_eq!(field(reparse(&with_gaze_neck(3))), "graphs.neck.inputs");
+        // The gaze input in another shape or type.
+        let mut m = with_gaze_neck(4);
+        if let Some(n) = m.graphs.neck.as_mut() {
+            n.inputs[2].shape = vec![BATCH_AXIS, 2];
+        }
+        assert_eq!(field(reparse(&m)), "graphs.neck.inputs");
+        let mut m = with_gaze_neck(4);
+        if let Some(n) = m.graphs.neck.as_mut() {
+            n.inputs[2].dtype = DType::Uint8;
+        }
+        assert_eq!(field(reparse(&m)), "graphs.neck.inputs");
     }
 
     #[test]
@@ -497,10 +583,6 @@ mod tests {
 
     #[test]
     fn contract_violations_name_the_field() {
-        let field = |r: Result<Manifest, ManifestError>| match r {
-            Err(ManifestError::Invalid { field, .. }) => field,
-            other => panic!("expected Invalid, got {other:?}"),
-        };
         assert_eq!(field(edit(|v| v["arm_chunk"] = 100.into())), "arm_chunk");
         assert_eq!(field(edit(|v| v["dt_s"] = 0.01.into())), "dt_s");
         assert_eq!(field(edit(|v| v["image"]["height"] = 40.into())), "image");

@@ -20,7 +20,8 @@ use crate::crop::{copy_crop, foveal_crop};
 use crate::error::ModelError;
 use crate::gaze::{Patch, argmax, eq1_2};
 use crate::manifest::{
-    ARM_CHUNK, ARM_DIM, GraphSpec, Manifest, NECK_CHUNK, NECK_DIM, STATE_LAYOUT, Variant,
+    ARM_CHUNK, ARM_DIM, GraphSpec, Manifest, NECK_CHUNK, NECK_DIM, NeckInputs, STATE_LAYOUT,
+    Variant,
 };
 use crate::preprocess::{RgbImage, check_size};
 use crate::runtime;
@@ -382,22 +383,33 @@ impl Pipeline {
         Ok(arm_chunk_of(&out))
     }
 
-    /// The neck chunk from the two full images (`None` for the no-neck variant).
+    /// The neck chunk from the two full images and, for a neck graph that takes it
+    /// ([`NeckInputs::ImagesAndGaze`]), the gaze `[x_l, y_l, x_r, y_r]` px (`None` for the
+    /// no-neck variant).
     pub fn neck(
         &mut self,
         left: &RgbImage<'_>,
         right: &RgbImage<'_>,
+        gaze: [f32; 4],
     ) -> Result<Option<[[f32; NECK_DIM]; NECK_CHUNK]>, ModelError> {
         self.check_image("left", left)?;
         self.check_image("right", right)?;
         let shape = self.full_shape(1);
+        let with_gaze = self.manifest.neck_inputs() == NeckInputs::ImagesAndGaze;
         let Some(graph) = self.neck.as_mut() else {
             return Ok(None);
         };
-        let inputs = vec![
+        let mut inputs = vec![
             image_input(shape, left.data, "neck left")?,
             image_input(shape, right.data, "neck right")?,
         ];
+        if with_gaze {
+            inputs.push(
+                TensorRef::from_array_view(([1usize, 4], &gaze[..]))
+                    .map_err(ModelError::runtime("neck gaze"))?
+                    .into(),
+            );
+        }
         let out = graph.run_one(inputs)?;
         Ok(Some(neck_chunk_of(&out)))
     }
@@ -651,12 +663,24 @@ impl Pipeline {
         let t_neck = Instant::now();
         let half = full.len() / 2;
         let shape = self.full_shape(n);
+        // The gaze each observation's ACT got (state entries 10..14), for a neck that takes it.
+        let gazes: Vec<f32> = (0..n)
+            .flat_map(|b| states[b * s_dim + ARM_DIM..b * s_dim + ARM_DIM + 4].to_vec())
+            .collect();
+        let with_gaze = self.manifest.neck_inputs() == NeckInputs::ImagesAndGaze;
         let neck_out = match self.neck.as_mut() {
             Some(graph) => {
-                let inputs = vec![
+                let mut inputs = vec![
                     image_input(shape, &full[..half], "neck left")?,
                     image_input(shape, &full[half..], "neck right")?,
                 ];
+                if with_gaze {
+                    inputs.push(
+                        TensorRef::from_array_view(([n, 4], gazes.as_slice()))
+                            .map_err(ModelError::runtime("neck gaze"))?
+                            .into(),
+                    );
+                }
                 Some(graph.run(inputs, n)?)
             }
             None => None,

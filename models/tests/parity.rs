@@ -9,6 +9,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use kubi_models::crop::crop_for_width;
+use kubi_models::manifest::NeckInputs;
 use kubi_models::testimage::test_image;
 use kubi_models::{ManifestError, ModelError, Pipeline, PolicyState, RgbImage};
 use kubi_protocol::wire::Message;
@@ -117,6 +118,20 @@ fn check_variant(variant: &str) {
         }
         (None, want) => panic!("no neck chunk, Python has {want}"),
     }
+    if let Some(n) = &step.neck_chunk {
+        // The test models' neck takes the gaze (contract 4): alone, with the gaze the pipeline
+        // predicted, it answers as in the pipeline; with another gaze, otherwise.
+        assert_eq!(p.manifest().neck_inputs(), NeckInputs::ImagesAndGaze);
+        let alone = p.neck(&left, &right, step.gaze).unwrap().unwrap();
+        let d = max_diff(
+            &alone.iter().flatten().copied().collect::<Vec<_>>(),
+            &n.iter().flatten().copied().collect::<Vec<_>>(),
+        );
+        assert!(d <= TOL, "neck alone vs in the pipeline: {d}");
+        let elsewhere = [10.0, 10.0, 12.0, 10.0];
+        let moved = p.neck(&left, &right, elsewhere).unwrap().unwrap();
+        assert_ne!(moved, *n, "the neck graph ignores its gaze input");
+    }
     let out = step.to_output(42);
     out.validate().unwrap();
     assert_eq!(out.arm_chunk.len(), 50);
@@ -217,7 +232,7 @@ fn broken_model_folders_are_typed_errors() {
     let text = fs::read_to_string(&path).unwrap();
     fs::write(
         &path,
-        text.replace("\"contract_version\": 3", "\"contract_version\": 99"),
+        text.replace("\"contract_version\": 4", "\"contract_version\": 99"),
     )
     .unwrap();
     let e = Pipeline::load(dir.path()).unwrap_err();

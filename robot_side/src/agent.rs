@@ -110,6 +110,9 @@ pub struct PolicyClient {
     /// this many policy steps (camera frames) after its observation, as if it had been that
     /// long on the way. 0: filed at once (the real behaviour).
     pub reply_delay_steps: u32,
+    /// Most arm chunks the temporal ensemble averages per step
+    /// ([`crate::executor::ARM_WINDOW`], 50, by default; the paper's 10 is available).
+    pub arm_window: usize,
 }
 
 impl PolicyClient {
@@ -120,6 +123,7 @@ impl PolicyClient {
             query_timeout: Duration::from_secs(2),
             wait_for_replies: false,
             reply_delay_steps: 0,
+            arm_window: crate::executor::ARM_WINDOW,
         }
     }
 }
@@ -492,6 +496,11 @@ impl Control {
         let mut executor = ChunkExecutor::new(
             ExecutorConfig {
                 stale_ns: self.cfg.safety.watchdog_ns,
+                arm_window: self
+                    .cfg
+                    .policy
+                    .as_ref()
+                    .map_or(crate::executor::ARM_WINDOW, |p| p.arm_window),
                 ..ExecutorConfig::default()
             },
             t0,

@@ -38,6 +38,10 @@ pub struct TrialRecord {
     pub jitter: f64,
     /// Seconds of policy control (simulated).
     pub seconds: f64,
+    /// The robot's arm ensemble window (`--arm-window`); absent in lines written before it
+    /// was an option, which ran with the paper's 10 ([`TrialRecord::arm_window`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arm_window: Option<usize>,
     /// Where the apple started (world, its centre, m).
     pub apple_start: [f64; 3],
     /// The whole apple in both eyes' images at the neck's rest pose (the camera model's
@@ -79,6 +83,12 @@ pub struct TrialKey {
 }
 
 impl TrialRecord {
+    /// The arm ensemble window the trial ran with (10 for lines without one).
+    pub fn arm_window(&self) -> usize {
+        self.arm_window
+            .unwrap_or(kubi_robot::executor::ensemble::PAPER_WINDOW)
+    }
+
     pub fn key(&self) -> TrialKey {
         TrialKey {
             mode: self.mode,
@@ -173,6 +183,7 @@ pub(crate) mod tests {
             trial,
             jitter: 0.5,
             seconds: 20.0,
+            arm_window: Some(50),
             apple_start: [0.5, -0.1, 0.755],
             in_view: true,
             rest_visibility: ["inside".into(), "inside".into()],

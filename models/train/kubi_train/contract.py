@@ -4,9 +4,11 @@ Rust reads the same facts from ``manifest.json`` (``models/src/manifest.rs``); c
 together and bump ``CONTRACT_VERSION`` when a graph's inputs or outputs change meaning.
 """
 
+#: 4: ``neck.onnx`` may take a third input, ``gaze`` (``[B, 4]`` px: the predicted gaze of both
+#: eyes, as ACT's state has it); a 3 manifest (two inputs) still loads;
 #: 3: the crop side is ``crop_for_width(image width)`` (the paper's 224 of 1280), not a fixed 224;
 #: 2: every graph has a dynamic batch axis (``-1`` first in the manifest's shapes); 1 had batch 1.
-CONTRACT_VERSION = 3
+CONTRACT_VERSION = 4
 
 #: Side of the square the full image is resized to inside the graphs (the coarse gaze's input).
 RESIZE = 224

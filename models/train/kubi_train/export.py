@@ -39,9 +39,10 @@ CHECK_BATCHES = (1, 3)
 MAX_EXPORT_DIFF = 1e-3
 
 
-def graph_specs(width: int, height: int, with_neck: bool) -> dict[str, dict]:
+def graph_specs(width: int, height: int, with_neck: bool, neck_gaze: bool = False) -> dict[str, dict]:
     """Input/output names, shapes and dtypes of each graph (the contract); ``ValueError`` for an
-    image size the models cannot take."""
+    image size the models cannot take. ``neck_gaze``: the neck graph's third input ``gaze``
+    (``[B, 4]`` px, the pipeline's predicted gaze; contract 4)."""
     s = contract.state_dim(with_neck)
     b = BATCH
     full = [b, height, width, 3]
@@ -71,7 +72,8 @@ def graph_specs(width: int, height: int, with_neck: bool) -> dict[str, dict]:
     if with_neck:
         specs["neck"] = {
             "file": "neck.onnx",
-            "inputs": [t("left", full, "uint8"), t("right", full, "uint8")],
+            "inputs": [t("left", full, "uint8"), t("right", full, "uint8")]
+            + ([t("gaze", [b, 4], "float32")] if neck_gaze else []),
             "outputs": [t("neck_chunk", [b, contract.NECK_CHUNK, contract.NECK_DIM], "float32")],
         }
     return specs
@@ -165,7 +167,7 @@ def export_all(nets: Nets, out_dir: str | os.PathLike, width: int, height: int,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with_neck = nets.neck is not None
-    specs = graph_specs(width, height, with_neck)
+    specs = graph_specs(width, height, with_neck, with_neck and nets.neck.gaze_input)
     if nets.crop != contract.crop_for_width(width):
         raise ValueError(
             f"the networks were built for {nets.crop}×{nets.crop} crops; {width}-wide images take "

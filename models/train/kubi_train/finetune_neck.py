@@ -12,6 +12,11 @@ proportional to ``ε + |neck chunk|`` (the sum of the 10 deltas' magnitudes), so
 the head moves are seen as often as the still ones. Only the neck network's weights change; the
 gaze networks and ACT are copied from ``RUN/checkpoint.pt``.
 
+``--gaze-input`` replaces the neck net by one that also takes the predicted gaze (contract 4;
+``NetsConfig.neck_gaze``): its head is new (trained from scratch), its image backbone starts
+from the base run's neck; during training it gets the recorded gaze plus Gaussian noise of
+``--gaze-noise-px`` (in closed loop it gets the gaze nets' answer, a few px off).
+
 Writes ``OUT/checkpoint.pt``, ``OUT/metrics.json`` (with the base run's metrics under ``base``)
 and ``OUT/onnx/``.
 """
@@ -31,6 +36,7 @@ import torch
 from . import data as data_mod
 from . import nets as nets_mod
 from .export import export_all
+from .train import GAZE_COLS
 
 
 def parser() -> argparse.ArgumentParser:
@@ -42,6 +48,12 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--eps", type=float, default=0.01, help="rad added to every frame's weight")
+    ap.add_argument("--gaze-input", action="store_true",
+                    help="a new neck net that also takes the predicted gaze (its backbone from the base run)")
+    ap.add_argument("--pool", choices=nets_mod.NECK_POOLS, default=None,
+                    help="with --gaze-input: the new net's pooling (default: the base run's)")
+    ap.add_argument("--gaze-noise-px", type=float, default=4.0,
+                    help="with --gaze-input: std of the noise on the gaze input in training (px)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--log-every", type=int, default=50)
@@ -59,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg_d = ck["config"]
     act_cfg = nets_mod.ActConfig(**cfg_d["act"])
     cfg = nets_mod.NetsConfig(cfg_d["neck_backbone"], cfg_d["coarse_backbone"], cfg_d["fine_backbone"], act_cfg,
-                              cfg_d["with_neck"], cfg_d.get("neck_pool", "mean"))
+                              cfg_d["with_neck"], cfg_d.get("neck_pool", "mean"), cfg_d.get("neck_gaze", False))
     if not cfg.with_neck:
         raise SystemExit("finetune_neck: the base run has no neck network")
     n = nets_mod.build(cfg, ck["crop"])
@@ -71,6 +83,18 @@ def main(argv: list[str] | None = None) -> int:
     train_eps = base_metrics["train_episodes"]
     test_eps = base_metrics["test_episodes"]
     train_s = data_mod.Samples(ds, True, train_eps)
+    if a.gaze_input:
+        old = n.neck
+        cfg.neck_gaze = True
+        cfg.neck_pool = a.pool or cfg.neck_pool
+        n.config = cfg
+        n.neck = nets_mod.NeckNet(cfg.neck_backbone, pool=cfg.neck_pool, gaze_input=True)
+        n.neck.backbone.load_state_dict(old.backbone.state_dict())
+        stats = train_s.statistics(seed=a.seed)
+        n.neck.out.set(*stats["neck"])
+        n.neck.gaze_std.set(stats["state"][0][GAZE_COLS], stats["state"][1][GAZE_COLS])
+        ck["config"] = cfg.to_dict()
+    gen = torch.Generator().manual_seed(a.seed)
     # Each frame's weight: how much the head moves over its chunk.
     w = np.empty(len(train_s))
     for i, (k, t) in enumerate(train_s.index):
@@ -90,7 +114,11 @@ def main(argv: list[str] | None = None) -> int:
     for step in range(1, a.steps + 1):
         b = train_s.batch(rng.choice(len(train_s), size=a.batch, p=p).tolist())
         left, right = torch.from_numpy(b["left"]), torch.from_numpy(b["right"])
-        pred = neck.forward_normalised(left, right)
+        gaze = None
+        if neck.gaze_input:
+            g = torch.from_numpy(b["state"][:, GAZE_COLS])
+            gaze = g + a.gaze_noise_px * torch.randn(g.shape, generator=gen)
+        pred = neck.forward_normalised(left, right, gaze)
         target = neck.out.norm(torch.from_numpy(b["neck"]))
         m = (~torch.from_numpy(b["neck_pad"])).unsqueeze(-1).float()
         loss = ((pred - target).abs() * m).sum() / (m.sum() * 2).clamp_min(1)
@@ -111,8 +139,10 @@ def main(argv: list[str] | None = None) -> int:
             ep = ds.episode(k)
             for t in range(0, min(30, len(ep)), 3):
                 d, pad = data_mod.neck_chunk(ep, t)
+                gaze = (torch.from_numpy(np.asarray(ep.gaze[t], dtype=np.float32))[None]
+                        if neck.gaze_input else None)
                 pr = neck(torch.from_numpy(np.asarray(ep.left[t]))[None],
-                          torch.from_numpy(np.asarray(ep.right[t]))[None])[0].numpy()
+                          torch.from_numpy(np.asarray(ep.right[t]))[None], gaze)[0].numpy()
                 errs.append(float(np.abs(pr.sum(0) - d.sum(0)).sum()))
                 true_mag.append(float(np.abs(d.sum(0)).sum()))
                 pred_mag.append(float(np.abs(pr.sum(0)).sum()))
@@ -125,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.save(ck, out / "checkpoint.pt")
     w_, h_ = ds.image_size
     manifest = export_all(n, out / "onnx", w_, h_, info={"trained_on": a.data, "base_run": str(base),
-                                                          "finetune_neck_steps": a.steps, "seed": a.seed})
+                                                          "finetune_neck_steps": a.steps, "seed": a.seed,
+                                                          "neck_gaze_input": bool(a.gaze_input)})
     metrics = {"args": vars(a), "log": log, "test": test, "base": base_metrics,
                "export": manifest["info"]["export"], "train_seconds": round(time.perf_counter() - t0, 3)}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str) + "\n")

@@ -45,6 +45,8 @@ def set_statistics(n: nets_mod.Nets, width: int, height: int) -> None:
     if n.neck is not None:
         mean[14:], std[14:] = [0.0, 0.4], [0.4, 0.3]
         n.neck.out.set([0.0, 0.01], [0.02, 0.02])
+        if n.neck.gaze_std is not None:
+            n.neck.gaze_std.set(mean[10:14], std[10:14])
     n.act.state_std.set(mean, std)
     n.act.action_std.set(list(mean[:ARM_DIM]), list(std[:ARM_DIM]))
 
@@ -85,6 +87,9 @@ def write(out: Path, full: bool, width: int, height: int, seed: int, quiet: bool
     for with_neck in (True, False):
         torch.manual_seed(seed)
         cfg = nets_mod.NetsConfig.full(with_neck) if full else nets_mod.NetsConfig.small(with_neck)
+        # The small test models' neck takes the gaze (contract 4, as the cpu profile's does), so
+        # the Rust tests run that input; the full-size one is the paper's, images only.
+        cfg.neck_gaze = with_neck and not full
         n = nets_mod.build(cfg, crop_for_width(width))
         set_statistics(n, width, height)
         d = out / ("neck" if with_neck else "no_neck")

@@ -337,6 +337,11 @@ class SpatialSoftmax(nn.Module):
 NECK_POOLS = ("mean", "keypoints")
 
 
+#: The gaze entries of the state (x, y of each eye) and the width of their embedding in the neck.
+GAZE_DIM = 4
+GAZE_FEATURES = 64
+
+
 class NeckNet(nn.Module):
     """Stereo full images → ``[B, 10, 2]`` yaw/pitch deltas (rad) for the next 10 steps.
 
@@ -349,7 +354,7 @@ class NeckNet(nn.Module):
     """
 
     def __init__(self, backbone: str = "resnet18", weights: str | None = None, hidden: int = 256,
-                 pool: str = "mean"):
+                 pool: str = "mean", gaze_input: bool = False):
         super().__init__()
         if pool not in NECK_POOLS:
             raise ValueError(f"unknown neck pool {pool!r} ({', '.join(NECK_POOLS)})")
@@ -358,8 +363,15 @@ class NeckNet(nn.Module):
         c = self.backbone.out_channels
         self.keypoints = SpatialSoftmax() if pool == "keypoints" else None
         per_eye = 3 * c if self.keypoints is not None else c
+        #: With ``gaze_input``, the predicted gaze (both eyes, px; the pipeline's coarse → fine
+        #: answer, ACT's state entries 10..14) joins the image features through a small MLP.
+        self.gaze_input = gaze_input
+        self.gaze_std = Standardise(GAZE_DIM) if gaze_input else None
+        self.gaze_mlp = (nn.Sequential(nn.Linear(GAZE_DIM, GAZE_FEATURES), nn.ReLU())
+                         if gaze_input else None)
+        extra = GAZE_FEATURES if gaze_input else 0
         self.head = nn.Sequential(
-            nn.Linear(2 * per_eye, hidden), nn.ReLU(), nn.Linear(hidden, NECK_CHUNK * NECK_DIM)
+            nn.Linear(2 * per_eye + extra, hidden), nn.ReLU(), nn.Linear(hidden, NECK_CHUNK * NECK_DIM)
         )
         self.out = Standardise(NECK_DIM)
 
@@ -367,13 +379,20 @@ class NeckNet(nn.Module):
         m = f.mean(dim=(2, 3))
         return m if self.keypoints is None else torch.cat([m, self.keypoints(f)], dim=1)
 
-    def forward_normalised(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    def forward_normalised(self, left: torch.Tensor, right: torch.Tensor,
+                           gaze: torch.Tensor | None = None) -> torch.Tensor:
         fl = self._pool(self.backbone(self.image_in(left)))
         fr = self._pool(self.backbone(self.image_in(right)))
-        return self.head(torch.cat([fl, fr], dim=1)).reshape(-1, NECK_CHUNK, NECK_DIM)
+        parts = [fl, fr]
+        if self.gaze_mlp is not None:
+            if gaze is None:
+                raise ValueError("this neck net takes the gaze as an input")
+            parts.append(self.gaze_mlp(self.gaze_std.norm(gaze)))
+        return self.head(torch.cat(parts, dim=1)).reshape(-1, NECK_CHUNK, NECK_DIM)
 
-    def forward(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
-        return self.out.denorm(self.forward_normalised(left, right))
+    def forward(self, left: torch.Tensor, right: torch.Tensor,
+                gaze: torch.Tensor | None = None) -> torch.Tensor:
+        return self.out.denorm(self.forward_normalised(left, right, gaze))
 
 
 class GazeCoarse(nn.Module):
@@ -648,6 +667,11 @@ class NetsConfig:
     with_neck: bool = True
     #: The neck net's pooling (:data:`NECK_POOLS`).
     neck_pool: str = "mean"
+    #: The neck net also takes the predicted gaze (contract 4's third ``neck.onnx`` input).
+    #: The paper's neck net sees the images only; with small nets trained from scratch it did
+    #: not localise the object (session 6: the head pitched on past the apple; session 7
+    #: measured ACT alone, with the expert's neck, at 6/8), while the gaze nets do (3–4 px).
+    neck_gaze: bool = False
 
     def __post_init__(self):
         if self.act is None:
@@ -662,7 +686,8 @@ class NetsConfig:
         """The experiment's ``cpu`` profile: small backbones trained from scratch (a 2-core
         machine trains both models in about an hour each) and an ACT wide enough to map the
         state and crops to 50-step chunks (docs/experiment.md says how it was chosen)."""
-        return NetsConfig("tiny_cnn", "cpu_vit", "tiny_cnn", ActConfig.cpu(), with_neck, neck_pool="keypoints")
+        return NetsConfig("tiny_cnn", "cpu_vit", "tiny_cnn", ActConfig.cpu(), with_neck, neck_pool="keypoints",
+                          neck_gaze=True)
 
     @staticmethod
     def small(with_neck: bool = True) -> "NetsConfig":
@@ -702,7 +727,8 @@ def build(cfg: NetsConfig, crop: int, resnet_weights: str | None = None,
         coarse=GazeCoarse(cfg.coarse_backbone, vit_weights),
         fine=GazeFine(crop, cfg.fine_backbone, resnet_weights),
         act=ACT(state_dim(cfg.with_neck), crop, cfg.act, resnet_weights),
-        neck=NeckNet(cfg.neck_backbone, resnet_weights, pool=cfg.neck_pool) if cfg.with_neck else None,
+        neck=(NeckNet(cfg.neck_backbone, resnet_weights, pool=cfg.neck_pool, gaze_input=cfg.neck_gaze)
+              if cfg.with_neck else None),
         config=cfg,
         crop=crop,
     )

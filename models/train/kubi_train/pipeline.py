@@ -77,7 +77,11 @@ class OrtPipeline:
         eyes["left"]["fov_origin"] = list(org_l)
         eyes["right"]["fov_origin"] = list(org_r)
         arm_chunk = self.run("act", fov_l[None], fov_r[None], state[None])[0]
-        neck_chunk = self.run("neck", left[None], right[None])[0] if with_neck else None
+        neck_chunk = None
+        if with_neck:
+            # Contract 4: a neck graph with a third input takes the predicted gaze.
+            extra = (gaze[None],) if len(self.manifest["graphs"]["neck"]["inputs"]) == 3 else ()
+            neck_chunk = self.run("neck", left[None], right[None], *extra)[0]
         return {"eyes": eyes, "gaze": gaze, "state": state, "arm_chunk": arm_chunk, "neck_chunk": neck_chunk}
 
 
@@ -100,7 +104,9 @@ def _bench(p: OrtPipeline, iters: int, warmup: int) -> dict:
         "gaze_fine": (np.ascontiguousarray(left[None, :c, :c]),),
         "act": (np.ascontiguousarray(left[None, :c, :c]), np.ascontiguousarray(right[None, :c, :c]),
                 np.zeros((1, len(p.manifest["state"])), np.float32)),
-        "neck": (left[None], right[None]),
+        "neck": (left[None], right[None])
+        + ((np.zeros((1, 4), np.float32),) if "neck" in p.manifest["graphs"]
+           and len(p.manifest["graphs"]["neck"]["inputs"]) == 3 else ()),
     }
     for name in p.manifest["graphs"]:
         ts = []

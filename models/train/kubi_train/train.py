@@ -87,7 +87,8 @@ def losses(n: nets_mod.Nets, b: dict[str, np.ndarray], device: torch.device = to
     out["fine"] = (l1 * valid).sum() / valid.sum().clamp_min(1)
     out["act"], _ = n.act.loss(bt["fov_left"], bt["fov_right"], bt["state"], bt["arm"], bt["arm_pad"])
     if n.neck is not None:
-        pred = n.neck.forward_normalised(bt["left"], bt["right"])
+        gaze = bt["state"][:, GAZE_COLS] if n.neck.gaze_input else None
+        pred = n.neck.forward_normalised(bt["left"], bt["right"], gaze)
         target = n.neck.out.norm(bt["neck"])
         m = (~bt["neck_pad"]).unsqueeze(-1).float()
         if neck_weighting is None:
@@ -180,6 +181,8 @@ def train(args) -> dict:
     n.act.action_std.set(*stats["arm"])
     if n.neck is not None:
         n.neck.out.set(*stats["neck"])
+        if n.neck.gaze_std is not None:
+            n.neck.gaze_std.set(stats["state"][0][GAZE_COLS], stats["state"][1][GAZE_COLS])
     for m in n.modules().values():
         m.to(device)
     opts = {k: torch.optim.AdamW(m.parameters(), lr=args.lr, weight_decay=1e-4) for k, m in

@@ -238,6 +238,68 @@ class NeckKeypoints(unittest.TestCase):
             nets.NeckNet("tiny_cnn", pool="max")
 
 
+class NeckGaze(unittest.TestCase):
+    """``NetsConfig.neck_gaze``: the neck net also takes the predicted gaze (contract 4)."""
+
+    def test_a_gaze_neck_exports_with_a_third_input_and_uses_it(self):
+        import torch
+
+        from kubi_train import export, nets
+
+        torch.manual_seed(0)
+        cfg = nets.NetsConfig.small()
+        cfg.neck_gaze = True
+        n = nets.build(cfg, contract.crop_for_width(160))
+        n.neck.gaze_std.set([80.0, 60.0, 80.0, 60.0], [40.0, 30.0, 40.0, 30.0])
+        with tempfile.TemporaryDirectory() as out:
+            m = export.export_all(n, out, 160, 120, info={})
+            self.assertEqual(m["contract_version"], 4)
+            names = [t["name"] for t in m["graphs"]["neck"]["inputs"]]
+            self.assertEqual(names, ["left", "right", "gaze"])
+            self.assertEqual(m["graphs"]["neck"]["inputs"][2]["shape"], [-1, 4])
+            self.assertLess(m["info"]["export"]["neck"]["max_abs_diff_vs_torch"], 1e-3)
+            # The onnxruntime pipeline feeds it the gaze it predicted.
+            p = pipeline.OrtPipeline(out)
+            left, right = pipeline.test_image(160, 120, 0), pipeline.test_image(160, 120, 1)
+            r = p.infer(left, right, np.zeros(10, np.float32), np.zeros(2, np.float32))
+            self.assertEqual(r["neck_chunk"].shape, (10, 2))
+        l, r_ = torch.zeros(1, 120, 160, 3, dtype=torch.uint8), torch.zeros(1, 120, 160, 3, dtype=torch.uint8)
+        with torch.no_grad():
+            a = n.neck(l, r_, torch.tensor([[20.0, 20.0, 25.0, 20.0]]))
+            b = n.neck(l, r_, torch.tensor([[140.0, 100.0, 145.0, 100.0]]))
+        self.assertFalse(torch.allclose(a, b))
+        with self.assertRaises(ValueError):
+            n.neck(l, r_)
+
+    def test_the_gaze_neck_learns_from_the_states_gaze_noise_included(self):
+        import torch
+
+        from kubi_train import nets
+
+        ds = data.SyntheticDataset(2, 12, 160, 120)
+        samples = data.Samples(ds, True, [0, 1])
+        torch.manual_seed(0)
+        cfg = nets.NetsConfig.small()
+        cfg.neck_gaze = True
+        n = nets.build(cfg, samples.crop)
+        stats = samples.statistics()
+        n.act.state_std.set(*stats["state"])
+        n.act.action_std.set(*stats["arm"])
+        n.neck.out.set(*stats["neck"])
+        n.neck.gaze_std.set(stats["state"][0][train.GAZE_COLS], stats["state"][1][train.GAZE_COLS])
+        b = samples.batch([0, 4, 7, 13])
+
+        def neck_loss(**kw):
+            torch.manual_seed(1)
+            return float(train.losses(n, b, **kw)["neck"])
+
+        clean = neck_loss()
+        g = lambda: torch.Generator().manual_seed(5)
+        noisy = neck_loss(state_noise=(40.0, 0.0), generator=g())
+        self.assertNotAlmostEqual(noisy, clean, places=5)
+        self.assertEqual(noisy, neck_loss(state_noise=(40.0, 0.0), generator=g()))
+
+
 class RobustTraining(unittest.TestCase):
     """``--neck-weighting`` and ``--state-noise-*`` (train.losses)."""
 

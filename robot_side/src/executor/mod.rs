@@ -4,7 +4,8 @@
 //! asks it, once per policy step (each camera frame, 30 Hz), what to command. Steps are camera
 //! frame indices: the observation of frame `p` carries `step = p`, and entry `i` of its reply's
 //! chunks is the action for frame `p + 1 + i`. Replies arrive late (a remote server); each is
-//! filed under the step it answered ([`TemporalEnsemble`], k = 0.01, window 10), so lateness
+//! filed under the step it answered ([`TemporalEnsemble`], k = 0.01; window 50 for the arm, 10
+//! for the neck: [`ExecutorConfig`]), so lateness
 //! only shortens the part of the chunk still ahead.
 //!
 //! - **arm**: the ensembled 10-D pose (xyz, 6-D rotation, gripper) in the frame of
@@ -30,13 +31,25 @@ use kubi_robot_model::kinematics::IkError;
 /// Joints for a world tool pose, nearest `current` (the robot's IK, e.g. `Ur5::ik_world`).
 pub type IkFn<'a> = &'a dyn Fn(&Isometry3<f64>, &[f64; 6]) -> Result<[f64; 6], IkError>;
 
+/// The default arm window: 50, every chunk that covers the step (ACT's own temporal
+/// ensemble; the chunk is 50 long). The paper averaged only the last 10; with a policy
+/// queried at every camera frame (30 Hz) that averages the chunks' first 10 entries only, and
+/// a learned ACT whose first entries stay at the current pose (the demonstrations wait at
+/// rest before they reach) never starts: 0/8 with 10 against 6/8 with 50, the same model with
+/// the expert's neck (docs/experiment.md, session 7).
+pub const ARM_WINDOW: usize = 50;
+
 /// Settings of the executor.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ExecutorConfig {
     /// Ensemble weight decay (`exp(−k·i)`, i = 0 the oldest chunk).
     pub k: f32,
-    /// Most chunks averaged per step.
-    pub window: usize,
+    /// Most arm chunks averaged per step ([`ARM_WINDOW`] by default; the paper's 10 is
+    /// [`ensemble::PAPER_WINDOW`]).
+    pub arm_window: usize,
+    /// Most neck chunks averaged per step (the paper's 10: the neck chunk's length, so every
+    /// chunk that covers the step).
+    pub neck_window: usize,
     /// No reply for this long (ns) → stalled.
     pub stale_ns: u64,
 }
@@ -45,7 +58,8 @@ impl Default for ExecutorConfig {
     fn default() -> Self {
         ExecutorConfig {
             k: ensemble::PAPER_K,
-            window: ensemble::PAPER_WINDOW,
+            arm_window: ARM_WINDOW,
+            neck_window: ensemble::PAPER_WINDOW,
             stale_ns: 200_000_000,
         }
     }
@@ -111,8 +125,8 @@ impl ChunkExecutor {
     pub fn new(cfg: ExecutorConfig, now_ns: u64) -> Self {
         ChunkExecutor {
             cfg,
-            arm: TemporalEnsemble::new(cfg.k, cfg.window),
-            neck: TemporalEnsemble::new(cfg.k, cfg.window),
+            arm: TemporalEnsemble::new(cfg.k, cfg.arm_window),
+            neck: TemporalEnsemble::new(cfg.k, cfg.neck_window),
             last_reply_ns: now_ns,
             stalled: false,
             stats: ExecutorStats::default(),
