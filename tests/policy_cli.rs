@@ -500,3 +500,87 @@ fn the_true_gaze_is_where_the_sim_draws_the_apple() {
         }
     }
 }
+
+/// `--oracle-neck` (a diagnosis): the models answer, the neck chunk is the scripted expert's.
+/// Lock-stepped from grid 2 (out of view at rest), the neck moves exactly as under the oracle
+/// itself, while the arm does what the random test models say (not the expert's reach); the
+/// trials carry the hash `oracle-neck+<model hash>`, and `--oracle-neck` without `--models` is
+/// refused.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn oracle_neck_takes_the_neck_from_the_expert_and_the_arm_from_the_models() {
+    let _shared = REAL_TIME.read().await;
+    let dir = tempfile::tempdir().unwrap();
+    let config = config(dir.path(), "oracle-neck");
+    let models = models();
+    let common = [
+        "--sim", "--config", &config, "--width", "320", "--height", "240",
+    ];
+    let run = |extra: Vec<&str>| {
+        let words: Vec<&str> = common.iter().copied().chain(extra).collect();
+        let args: RunArgs = kubi::parse_args(&words).unwrap();
+        async move {
+            let bench = kubi::policy::Bench::open_with(
+                &args.robot,
+                &Stop::new(),
+                kubi::policy::BenchOptions {
+                    jobs: 1,
+                    mode: kubi::policy::Mode::Deterministic,
+                    shared_server: false,
+                },
+            )
+            .await
+            .unwrap();
+            let spec = kubi::policy::EpisodeSpec {
+                position: Some(2),
+                duration: Some(1.5),
+                ..Default::default()
+            };
+            let ep = bench.episode_on(0, &spec).await.unwrap();
+            bench.close().await.unwrap();
+            ep
+        }
+    };
+    let oracle = run(vec!["--oracle", "--policy", "oracle"]).await;
+    let hybrid = run(vec![
+        "--models",
+        &models,
+        "--oracle-neck",
+        "--policy",
+        "hybrid",
+    ])
+    .await;
+    for r in [&oracle, &hybrid] {
+        assert_eq!(r.counters.policy_errors, 0, "{r:?}");
+        assert!(r.counters.policy_replies >= 40, "{r:?}");
+    }
+    // The expert turns the head towards the apple at grid 2 in the first 1.5 s.
+    assert!(oracle.motion.neck_rad > 0.2, "{:?}", oracle.motion);
+    assert!(
+        (hybrid.motion.neck_rad - oracle.motion.neck_rad).abs() < 1e-6,
+        "neck {:?} vs the oracle's {:?}",
+        hybrid.motion,
+        oracle.motion
+    );
+    assert!(
+        (hybrid.motion.tool_m - oracle.motion.tool_m).abs() > 1e-3,
+        "the arm followed the expert: {:?} vs {:?}",
+        hybrid.motion,
+        oracle.motion
+    );
+    let hash = kubi::eval::policy_hash(
+        &kubi::parse_args::<RunArgs>(&[
+            "--sim",
+            "--policy",
+            "h",
+            "--models",
+            &models,
+            "--oracle-neck",
+        ])
+        .unwrap()
+        .robot,
+    )
+    .unwrap();
+    let model = kubi::eval::model_hash(std::path::Path::new(&models)).unwrap();
+    assert_eq!(hash, format!("oracle-neck+{model}"));
+    assert!(kubi::parse_args::<RunArgs>(&["--sim", "--policy", "h", "--oracle-neck"]).is_err());
+}
