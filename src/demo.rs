@@ -98,6 +98,7 @@ pub async fn run_policy(a: &DemoArgs) -> Result<PolicyDemoReport> {
             jobs: 1,
             mode: Mode::Deterministic,
             shared_server: false,
+            reply_delay_steps: 0,
         },
     )
     .await

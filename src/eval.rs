@@ -76,6 +76,11 @@ pub struct EvalArgs {
     /// Trials at once, each its own simulated robot (default: the number of cores).
     #[arg(long)]
     pub jobs: Option<usize>,
+    /// **Latency injection, for evaluation only**: every policy reply is filed this many
+    /// camera frames (K/30 s) after its observation, as if it had been that long on the way
+    /// (the first K entries of each chunk are then in the past). Deterministic mode only.
+    #[arg(long, default_value_t = 0)]
+    pub reply_delay_steps: u32,
     /// Deterministic mode with `--models`: one shared model server answering one observation
     /// at a time, instead of one server per job (the default; same answers, more memory).
     #[arg(long)]
@@ -384,6 +389,7 @@ fn to_record(
         jitter: a.jitter,
         seconds: a.seconds,
         arm_window: Some(a.robot.arm_window),
+        reply_delay_steps: (a.reply_delay_steps > 0).then_some(a.reply_delay_steps),
         apple_start: run.apple_start,
         in_view: p.in_view,
         rest_visibility: p.rest_visibility.map(|v| visibility_name(v).to_owned()),
@@ -424,6 +430,12 @@ pub async fn eval(
     if a.jobs == Some(0) {
         bail!("--jobs must be at least 1");
     }
+    if a.reply_delay_steps > 0 && a.mode != Mode::Deterministic {
+        bail!(
+            "--reply-delay-steps is for the deterministic mode (the deployed mode has its real \
+             latency)"
+        );
+    }
     let positions = eval_positions(a)?;
     let planned = plan(&positions, &a.seeds, a.trials, a.jitter)?;
     let hash = policy_hash(&a.robot)?;
@@ -438,16 +450,22 @@ pub async fn eval(
                     .iter()
                     .zip(p.apple)
                     .all(|(x, y)| (x - y).abs() < 1e-9);
-                if r.arm_window() != a.robot.arm_window {
+                let (was, now) = (
+                    (r.arm_window(), r.reply_delay_steps.unwrap_or(0)),
+                    (a.robot.arm_window, a.reply_delay_steps),
+                );
+                if was != now {
                     bail!(
-                        "{}: grid {} seed {} trial {} was run with --arm-window {}; this run \
-                         would use {}: use another --out",
+                        "{}: grid {} seed {} trial {} was run with --arm-window {} \
+                         --reply-delay-steps {}; this run would use {} and {}: use another --out",
                         file.as_ref().map_or(Path::new(""), |f| f.path()).display(),
                         p.position,
                         p.seed,
                         p.trial,
-                        r.arm_window(),
-                        a.robot.arm_window,
+                        was.0,
+                        was.1,
+                        now.0,
+                        now.1,
                     );
                 }
                 if r.seconds != a.seconds || !same_place {
@@ -532,6 +550,7 @@ pub async fn eval(
                 jobs,
                 mode: a.mode,
                 shared_server: a.shared_server,
+                reply_delay_steps: a.reply_delay_steps,
             },
         )
         .await?;

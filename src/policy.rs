@@ -283,6 +283,10 @@ pub struct BenchOptions {
     /// the same answers; per job is the default (no slower with small models, and heavy ones
     /// run side by side; docs/evaluation.md), shared saves the memory of the extra pipelines.
     pub shared_server: bool,
+    /// **Latency injection, for evaluation only** (`kubi eval --reply-delay-steps`): every
+    /// reply is filed this many camera frames after its observation
+    /// (`PolicyClient::reply_delay_steps`). 0: at once, the real behaviour.
+    pub reply_delay_steps: u32,
 }
 
 impl Default for BenchOptions {
@@ -292,6 +296,7 @@ impl Default for BenchOptions {
             jobs: 1,
             mode: Mode::Deployed,
             shared_server: false,
+            reply_delay_steps: 0,
         }
     }
 }
@@ -660,6 +665,7 @@ impl Bench {
             start_in_policy: true,
             wait_for_replies: deterministic,
             arm_window: self.arm_window,
+            reply_delay_steps: self.options.reply_delay_steps,
             ..PolicyClient::new(&policy)
         };
         if deterministic {

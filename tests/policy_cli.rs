@@ -526,6 +526,7 @@ async fn oracle_neck_takes_the_neck_from_the_expert_and_the_arm_from_the_models(
                     jobs: 1,
                     mode: kubi::policy::Mode::Deterministic,
                     shared_server: false,
+                    reply_delay_steps: 0,
                 },
             )
             .await
@@ -583,4 +584,65 @@ async fn oracle_neck_takes_the_neck_from_the_expert_and_the_arm_from_the_models(
     let model = kubi::eval::model_hash(std::path::Path::new(&models)).unwrap();
     assert_eq!(hash, format!("oracle-neck+{model}"));
     assert!(kubi::parse_args::<RunArgs>(&["--sim", "--policy", "h", "--oracle-neck"]).is_err());
+}
+
+/// `kubi eval --reply-delay-steps K` (latency injection, deterministic mode only): each trial
+/// line records K, exactly K more policy steps go uncovered than without it (the first reply
+/// is filed K frames late; later replies still cover every step), a rerun into the same
+/// `--out` with another K is refused, and so is K with the deployed mode.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_injected_reply_delay_is_recorded_and_shifts_coverage() {
+    let _shared = REAL_TIME.read().await;
+    let dir = tempfile::tempdir().unwrap();
+    let config = config(dir.path(), "eval-delay");
+    let eval = |delay: &str, out: &str, mode: &str| {
+        let words = [
+            "--sim",
+            "--oracle",
+            "--policy",
+            "oracle",
+            "--positions",
+            "20",
+            "--seeds",
+            "1001",
+            "--trials",
+            "1",
+            "--seconds",
+            "2",
+            "--jobs",
+            "1",
+            "--width",
+            "160",
+            "--height",
+            "120",
+            "--config",
+            &config,
+            "--mode",
+            mode,
+            "--reply-delay-steps",
+            delay,
+            "--out",
+            out,
+        ];
+        let args: EvalArgs = kubi::parse_args(&words).unwrap();
+        async move { kubi::eval::eval(&args, &Stop::new(), |_| {}, &mut |_, _| {}).await }
+    };
+    let base = dir.path().join("k0").to_string_lossy().into_owned();
+    let late = dir.path().join("k3").to_string_lossy().into_owned();
+    let r0 = eval("0", &base, "deterministic").await.unwrap().records;
+    let r3 = eval("3", &late, "deterministic").await.unwrap().records;
+    assert_eq!((r0.len(), r3.len()), (1, 1));
+    assert_eq!(r0[0].reply_delay_steps, None);
+    assert_eq!(r3[0].reply_delay_steps, Some(3));
+    assert_eq!(
+        r3[0].counters.policy_uncovered,
+        r0[0].counters.policy_uncovered + 3,
+        "{:?} vs {:?}",
+        r3[0].counters,
+        r0[0].counters
+    );
+    let e = eval("0", &late, "deterministic").await.unwrap_err();
+    assert!(e.to_string().contains("--reply-delay-steps 3"), "{e}");
+    let e = eval("3", &base, "deployed").await.unwrap_err();
+    assert!(e.to_string().contains("deterministic"), "{e}");
 }

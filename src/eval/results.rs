@@ -42,6 +42,9 @@ pub struct TrialRecord {
     /// was an option, which ran with the paper's 10 ([`TrialRecord::arm_window`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub arm_window: Option<usize>,
+    /// Injected reply latency, camera frames (`--reply-delay-steps`); absent: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reply_delay_steps: Option<u32>,
     /// Where the apple started (world, its centre, m).
     pub apple_start: [f64; 3],
     /// The whole apple in both eyes' images at the neck's rest pose (the camera model's
@@ -184,6 +187,7 @@ pub(crate) mod tests {
             jitter: 0.5,
             seconds: 20.0,
             arm_window: Some(50),
+            reply_delay_steps: None,
             apple_start: [0.5, -0.1, 0.755],
             in_view: true,
             rest_visibility: ["inside".into(), "inside".into()],
