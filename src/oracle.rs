@@ -24,8 +24,8 @@ use std::sync::{Arc, Mutex, PoisonError};
 
 use anyhow::{Context, Result};
 use kubi_link::{Link, QueryServer};
-// The chunk lengths of the model contract (ACT's 50 arm poses, the paper's 10 neck deltas).
 use kubi_models::Pipeline;
+// The chunk lengths of the model contract (ACT's 50 arm poses, the paper's 10 neck deltas).
 use kubi_models::manifest::{ARM_CHUNK, NECK_CHUNK};
 use kubi_operator::expert::{Expert, ExpertConfig};
 use kubi_protocol::keys::PolicyKeys;
