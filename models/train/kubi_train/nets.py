@@ -350,7 +350,10 @@ class NeckNet(nn.Module):
     channel's spatial-softmax position to the mean: turning the head is a question of *where*
     the object is in the image, and a small CNN's mean-pooled features barely keep it (session
     6 found the cpu profile's neck net with mean pooling did not learn the pitch at the start,
-    nor to stop once the object was centred; docs/experiment.md).
+    nor to stop once the object was centred; docs/experiment.md). ``gaze_input`` (contract 4)
+    also feeds the predicted gaze, ``[B, 4]`` px, standardised and embedded beside the image
+    features: the gaze nets localise the fixated object, which the head turns towards (session 7
+    measured 5/8 with it against 0/8 without, the same ACT).
     """
 
     def __init__(self, backbone: str = "resnet18", weights: str | None = None, hidden: int = 256,
