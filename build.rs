@@ -23,7 +23,14 @@ fn main() {
     // A build from uncommitted Rust sources says so ("-dirty"), so a result it produced is not
     // taken for the commit's. Rerun when they change (directories are scanned recursively; the
     // Python trainer and its virtual environment are left out: they do not go into the binary).
-    let sources = ["src", "protocol", "robot_side", "operator_side", "models/src", "xtask"];
+    let sources = [
+        "src",
+        "protocol",
+        "robot_side",
+        "operator_side",
+        "models/src",
+        "xtask",
+    ];
     for p in sources {
         if std::path::Path::new(p).exists() {
             println!("cargo::rerun-if-changed={p}");
