@@ -454,33 +454,27 @@ pub async fn eval(
                     (r.arm_window(), r.reply_delay_steps.unwrap_or(0)),
                     (a.robot.arm_window, a.reply_delay_steps),
                 );
-                if was != now {
+                let differs = if was != now {
+                    Some(format!(
+                        "--arm-window {} --reply-delay-steps {}; this run would use {} and {}",
+                        was.0, was.1, now.0, now.1
+                    ))
+                } else if r.seconds != a.seconds || !same_place {
+                    Some(format!(
+                        "--seconds {} and the apple at {:?}; this run would use --seconds {} and \
+                         {:?} (another --jitter?)",
+                        r.seconds, r.apple_start, a.seconds, p.apple
+                    ))
+                } else {
+                    None
+                };
+                if let Some(why) = differs {
                     bail!(
-                        "{}: grid {} seed {} trial {} was run with --arm-window {} \
-                         --reply-delay-steps {}; this run would use {} and {}: use another --out",
+                        "{}: grid {} seed {} trial {} was run with {why}: use another --out",
                         file.as_ref().map_or(Path::new(""), |f| f.path()).display(),
                         p.position,
                         p.seed,
                         p.trial,
-                        was.0,
-                        was.1,
-                        now.0,
-                        now.1,
-                    );
-                }
-                if r.seconds != a.seconds || !same_place {
-                    bail!(
-                        "{}: grid {} seed {} trial {} was run with --seconds {} and the apple at \
-                         {:?}; this run would use --seconds {} and {:?} (another --jitter?): use \
-                         another --out",
-                        file.as_ref().map_or(Path::new(""), |f| f.path()).display(),
-                        p.position,
-                        p.seed,
-                        p.trial,
-                        r.seconds,
-                        r.apple_start,
-                        a.seconds,
-                        p.apple
                     );
                 }
             }

@@ -151,10 +151,11 @@ impl OracleServer {
 
 /// The answer to one observation: the expert's chunks, or the models' with the expert's neck.
 fn answer(e: &mut Episode, src: &mut Source, obs: &Observation) -> Result<PolicyOutput, String> {
-    let expert = expert_answer(e, &src.cfg, &src.model, obs)?;
     match src.pipeline.as_mut() {
-        None => Ok(expert),
+        None => expert_answer(e, &src.cfg, &src.model, obs, ARM_CHUNK),
         Some(pipeline) => {
+            // Only the neck chunk is used: the expert looks no further ahead than it.
+            let expert = expert_answer(e, &src.cfg, &src.model, obs, NECK_CHUNK)?;
             let mut out = kubi_models::server::infer(pipeline, obs)
                 .map_err(|(kind, msg)| format!("models ({}): {msg}", kind.code()))?;
             out.neck_chunk = expert.neck_chunk;
@@ -163,12 +164,14 @@ fn answer(e: &mut Episode, src: &mut Source, obs: &Observation) -> Result<Policy
     }
 }
 
-/// The expert's chunks for one observation.
+/// The expert's chunks for one observation, `horizon` steps ahead (the arm chunk's length;
+/// at least the neck chunk's).
 fn expert_answer(
     e: &mut Episode,
     cfg: &ExpertConfig,
     model: &RobotModel,
     obs: &Observation,
+    horizon: usize,
 ) -> Result<PolicyOutput, String> {
     let dt = 1.0 / kubi_protocol::geometry::CAMERA_RATE_HZ;
     let apple = e.sim.world().apple_position();
@@ -183,10 +186,10 @@ fn expert_answer(
     }
     let ur5 = model.ur5();
     let mut ahead = expert.clone();
-    let mut arm_chunk = Vec::with_capacity(ARM_CHUNK);
+    let mut arm_chunk = Vec::with_capacity(horizon);
     let mut necks = Vec::with_capacity(NECK_CHUNK);
     let mut gaze_target: Option<Vector3<f64>> = None;
-    for i in 0..ARM_CHUNK {
+    for i in 0..horizon.max(NECK_CHUNK) {
         let o = ahead
             .step(dt, apple)
             .map_err(|err| format!("expert: {err}"))?;

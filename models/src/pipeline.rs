@@ -253,6 +253,8 @@ pub struct Pipeline {
     fine: Graph,
     act: Graph,
     neck: Option<Graph>,
+    /// The neck graph takes the gaze too ([`NeckInputs::ImagesAndGaze`], from the manifest).
+    neck_gaze: bool,
     /// The crop side (the manifest's, checked to be `crop_for_width(image.width)`).
     crop: u32,
     crops: [Vec<u8>; 2],
@@ -299,6 +301,7 @@ impl Pipeline {
         };
         let crop = manifest.crop;
         let crop_len = crop_len(crop);
+        let neck_gaze = manifest.neck_inputs() == NeckInputs::ImagesAndGaze;
         Ok(Pipeline {
             dir,
             manifest,
@@ -306,6 +309,7 @@ impl Pipeline {
             fine,
             act,
             neck,
+            neck_gaze,
             crop,
             crops: [vec![0; crop_len], vec![0; crop_len]],
             full_buf: Vec::new(),
@@ -394,22 +398,15 @@ impl Pipeline {
     ) -> Result<Option<[[f32; NECK_DIM]; NECK_CHUNK]>, ModelError> {
         self.check_image("left", left)?;
         self.check_image("right", right)?;
-        let shape = self.full_shape(1);
-        let with_gaze = self.manifest.neck_inputs() == NeckInputs::ImagesAndGaze;
+        let inputs = neck_inputs(
+            self.full_shape(1),
+            left.data,
+            right.data,
+            self.neck_gaze.then_some(&gaze[..]),
+        )?;
         let Some(graph) = self.neck.as_mut() else {
             return Ok(None);
         };
-        let mut inputs = vec![
-            image_input(shape, left.data, "neck left")?,
-            image_input(shape, right.data, "neck right")?,
-        ];
-        if with_gaze {
-            inputs.push(
-                TensorRef::from_array_view(([1usize, 4], &gaze[..]))
-                    .map_err(ModelError::runtime("neck gaze"))?
-                    .into(),
-            );
-        }
         let out = graph.run_one(inputs)?;
         Ok(Some(neck_chunk_of(&out)))
     }
@@ -636,12 +633,7 @@ impl Pipeline {
                 );
             }
             states.extend_from_slice(&inputs[k].state.ee_pose);
-            states.extend_from_slice(&[
-                pair[0].gaze[0],
-                pair[0].gaze[1],
-                pair[1].gaze[0],
-                pair[1].gaze[1],
-            ]);
+            states.extend_from_slice(&gaze4(&pair));
             if let Some(nk) = neck {
                 states.extend_from_slice(&nk);
             }
@@ -663,24 +655,20 @@ impl Pipeline {
         let t_neck = Instant::now();
         let half = full.len() / 2;
         let shape = self.full_shape(n);
-        // The gaze each observation's ACT got (state entries 10..14), for a neck that takes it.
-        let gazes: Vec<f32> = (0..n)
-            .flat_map(|b| states[b * s_dim + ARM_DIM..b * s_dim + ARM_DIM + 4].to_vec())
-            .collect();
-        let with_gaze = self.manifest.neck_inputs() == NeckInputs::ImagesAndGaze;
+        // The gaze each observation's ACT got, for a neck that takes it.
+        let gazes: Vec<f32> = if self.neck_gaze {
+            eyes.iter().flat_map(gaze4).collect()
+        } else {
+            Vec::new()
+        };
         let neck_out = match self.neck.as_mut() {
             Some(graph) => {
-                let mut inputs = vec![
-                    image_input(shape, &full[..half], "neck left")?,
-                    image_input(shape, &full[half..], "neck right")?,
-                ];
-                if with_gaze {
-                    inputs.push(
-                        TensorRef::from_array_view(([n, 4], gazes.as_slice()))
-                            .map_err(ModelError::runtime("neck gaze"))?
-                            .into(),
-                    );
-                }
+                let inputs = neck_inputs(
+                    shape,
+                    &full[..half],
+                    &full[half..],
+                    self.neck_gaze.then_some(gazes.as_slice()),
+                )?;
                 Some(graph.run(inputs, n)?)
             }
             None => None,
@@ -714,12 +702,7 @@ impl Pipeline {
                     .map(|()| PolicyStep {
                         arm_chunk: arm_chunk_of(arm_b),
                         neck_chunk: neck_b.map(neck_chunk_of),
-                        gaze: [
-                            eyes[0].gaze[0],
-                            eyes[0].gaze[1],
-                            eyes[1].gaze[0],
-                            eyes[1].gaze[1],
-                        ],
+                        gaze: gaze4(&eyes),
                         eyes,
                         state,
                         timings,
@@ -729,6 +712,38 @@ impl Pipeline {
         }
         Ok(out)
     }
+}
+
+/// Both eyes' gaze as ACT's state and the neck take it: `[x_l, y_l, x_r, y_r]` px.
+fn gaze4(eyes: &[EyeGaze; 2]) -> [f32; 4] {
+    [
+        eyes[0].gaze[0],
+        eyes[0].gaze[1],
+        eyes[1].gaze[0],
+        eyes[1].gaze[1],
+    ]
+}
+
+/// The neck graph's inputs for a batch (`shape`'s first axis): the left and the right full
+/// images and, for a graph that takes it, the gaze (`[B, 4]`, [`gaze4`] per observation).
+fn neck_inputs<'a>(
+    shape: [usize; 4],
+    left: &'a [u8],
+    right: &'a [u8],
+    gaze: Option<&'a [f32]>,
+) -> Result<Vec<SessionInputValue<'a>>, ModelError> {
+    let mut inputs = vec![
+        image_input(shape, left, "neck left")?,
+        image_input(shape, right, "neck right")?,
+    ];
+    if let Some(g) = gaze {
+        inputs.push(
+            TensorRef::from_array_view(([shape[0], 4], g))
+                .map_err(ModelError::runtime("neck gaze"))?
+                .into(),
+        );
+    }
+    Ok(inputs)
 }
 
 /// The argmax patch of 256 logits (first maximum on ties; a NaN is an error).

@@ -80,9 +80,15 @@ class OrtPipeline:
         neck_chunk = None
         if with_neck:
             # Contract 4: a neck graph with a third input takes the predicted gaze.
-            extra = (gaze[None],) if len(self.manifest["graphs"]["neck"]["inputs"]) == 3 else ()
+            extra = (gaze[None],) if neck_takes_gaze(self.manifest) else ()
             neck_chunk = self.run("neck", left[None], right[None], *extra)[0]
         return {"eyes": eyes, "gaze": gaze, "state": state, "arm_chunk": arm_chunk, "neck_chunk": neck_chunk}
+
+
+def neck_takes_gaze(manifest: dict) -> bool:
+    """The neck graph has contract 4's third input, the gaze (``Manifest::neck_inputs`` in Rust)."""
+    neck = manifest["graphs"].get("neck")
+    return neck is not None and [t["name"] for t in neck["inputs"]][2:] == ["gaze"]
 
 
 def _bench(p: OrtPipeline, iters: int, warmup: int) -> dict:
@@ -104,9 +110,7 @@ def _bench(p: OrtPipeline, iters: int, warmup: int) -> dict:
         "gaze_fine": (np.ascontiguousarray(left[None, :c, :c]),),
         "act": (np.ascontiguousarray(left[None, :c, :c]), np.ascontiguousarray(right[None, :c, :c]),
                 np.zeros((1, len(p.manifest["state"])), np.float32)),
-        "neck": (left[None], right[None])
-        + ((np.zeros((1, 4), np.float32),) if "neck" in p.manifest["graphs"]
-           and len(p.manifest["graphs"]["neck"]["inputs"]) == 3 else ()),
+        "neck": (left[None], right[None]) + ((np.zeros((1, 4), np.float32),) if neck_takes_gaze(p.manifest) else ()),
     }
     for name in p.manifest["graphs"]:
         ts = []
