@@ -14,6 +14,10 @@ episodes (90/10 split by episode, as the paper) and takes one Adam step for each
 - ACT: L1 on the standardised 50×10 chunk (padding masked) + 10 · KL (ACT's loss);
 - neck: L1 on the standardised 10×2 delta chunk (padding masked).
 
+``--init CHECKPOINT --train-nets act`` (a comma list of coarse, fine, act, neck) goes on training
+only those networks from an earlier run; the others keep the checkpoint's weights, byte for byte
+in the export, and their losses are not computed.
+
 Writes ``OUT/metrics.json`` (config, losses every ``--log-every`` steps, test-split metrics),
 ``OUT/checkpoint.pt`` (state dicts + config) and ``OUT/onnx/`` (graphs + manifest.json).
 """
@@ -57,9 +61,31 @@ def reasons(skipped: list[tuple[str, str]]) -> str:
     return ", ".join(f"{why} × {n}" for why, n in counts.items()) or "none"
 
 
+#: The networks, by the names ``--train-nets`` and the loss log use.
+NETS = ("coarse", "fine", "act", "neck")
+
+
+def train_nets(arg: str | None, with_neck: bool, init: str | None) -> frozenset[str] | None:
+    """``--train-nets``: ``None`` (all) or the named subset, checked: known names, the neck only
+    with the neck variant, and a subset only with ``--init`` (a frozen net must come from
+    somewhere)."""
+    if arg is None:
+        return None
+    names = frozenset(x.strip() for x in arg.split(",") if x.strip())
+    unknown = sorted(names - set(NETS))
+    if unknown or not names:
+        raise SystemExit(f"train: --train-nets {arg!r}: expected a comma list of {', '.join(NETS)}")
+    if "neck" in names and not with_neck:
+        raise SystemExit("train: --train-nets neck: the no-neck variant has no neck network")
+    if init is None:
+        raise SystemExit("train: --train-nets needs --init (the other networks' weights come from it)")
+    return names
+
+
 def losses(n: nets_mod.Nets, b: dict[str, np.ndarray], device: torch.device = torch.device("cpu"),
            neck_weighting: float | None = None, state_noise: tuple[float, float] | None = None,
-           generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+           generator: torch.Generator | None = None,
+           only: frozenset[str] | None = None) -> dict[str, torch.Tensor]:
     """Each network's loss on one batch (a dict from ``Samples.batch``), computed on ``device``
     (where the networks are).
 
@@ -69,7 +95,9 @@ def losses(n: nets_mod.Nets, b: dict[str, np.ndarray], device: torch.device = to
     on uniformly weighted frames the net learns the median (too little motion where the head
     should turn). ``state_noise`` (gaze px, neck rad): Gaussian noise on ACT's gaze and neck
     inputs (training only), so that the arm does not hang on their exact values — in closed
-    loop they come from the learned gaze and neck and differ from the demonstrations'."""
+    loop they come from the learned gaze and neck and differ from the demonstrations'. ``only``:
+    the networks (``NETS`` names) whose losses to compute; all by default."""
+    want = (lambda k: True) if only is None else only.__contains__
     bt = to_device(b, device)
     if state_noise is not None and any(s > 0 for s in state_noise):
         st = bt["state"].clone()
@@ -81,9 +109,12 @@ def losses(n: nets_mod.Nets, b: dict[str, np.ndarray], device: torch.device = to
     out: dict[str, torch.Tensor] = {}
     # With translation augmentation (``--gaze-shift-prob``) the gaze nets see shifted copies;
     # ACT and the neck see the frames as recorded.
-    out["coarse"], out["fine"] = gaze_losses(n, bt)
-    out["act"], _ = n.act.loss(bt["fov_left"], bt["fov_right"], bt["state"], bt["arm"], bt["arm_pad"])
-    if n.neck is not None:
+    if want("coarse") or want("fine"):
+        coarse, fine = gaze_losses(n, bt)
+        out.update({k: v for k, v in (("coarse", coarse), ("fine", fine)) if want(k)})
+    if want("act"):
+        out["act"], _ = n.act.loss(bt["fov_left"], bt["fov_right"], bt["state"], bt["arm"], bt["arm_pad"])
+    if n.neck is not None and want("neck"):
         gaze = bt["state"][:, GAZE_COLS] if n.neck.gaze_input else None
         pred = n.neck.forward_normalised(bt["left"], bt["right"], gaze)
         target = n.neck.out.norm(bt["neck"])
@@ -202,8 +233,10 @@ def train(args) -> dict:
             n.neck.gaze_std.set(stats["state"][0][GAZE_COLS], stats["state"][1][GAZE_COLS])
     for m in n.modules().values():
         m.to(device)
+    only = train_nets(args.train_nets, with_neck, args.init)
     opts = {k: torch.optim.AdamW(m.parameters(), lr=args.lr, weight_decay=1e-4) for k, m in
-            {"coarse": n.coarse, "fine": n.fine, "act": n.act, "neck": n.neck}.items() if m is not None}
+            {"coarse": n.coarse, "fine": n.fine, "act": n.act, "neck": n.neck}.items()
+            if m is not None and (only is None or k in only)}
     # Cosine decay to a tenth of --lr over the run (constant with --lr-schedule constant).
     def lr_factor(step: int) -> float:
         if args.lr_schedule == "constant":
@@ -272,8 +305,9 @@ def train(args) -> dict:
           f"size={args.size}, crop={crop}, variant={'neck' if with_neck else 'no_neck'}, steps={args.steps}, device={device}")
     for step in range(first, args.steps + 1):
         ns = rng.integers(0, len(train_s), args.batch).tolist()
-        b = train_s.batch(ns, (args.gaze_shift_prob, shift_rng) if args.gaze_shift_prob > 0 else None)
-        ls = losses(n, b, device, args.neck_weighting, noise, gen)
+        shift = args.gaze_shift_prob > 0 and (only is None or bool(only & {"coarse", "fine"}))
+        b = train_s.batch(ns, (args.gaze_shift_prob, shift_rng) if shift else None)
+        ls = losses(n, b, device, args.neck_weighting, noise, gen, only)
         for k, opt in opts.items():
             opt.zero_grad(set_to_none=True)
         sum(ls.values()).backward()
@@ -344,6 +378,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--checkpoint-every", type=int, default=250)
     ap.add_argument("--init", default=None, metavar="CHECKPOINT",
                     help="start from an earlier run's checkpoint.pt (same --size and data) instead of random weights")
+    ap.add_argument("--train-nets", default=None, metavar="NETS",
+                    help="with --init: train only these networks (comma list of coarse, fine, act, neck); "
+                         "the others keep the checkpoint's weights")
     ap.add_argument("--drop-out-of-view", action="store_true",
                     help="recordings: leave out episodes whose apple no eye saw at the neck's rest pose "
                          "(the paper's no-neck set; read from episodes.jsonl beside the files)")

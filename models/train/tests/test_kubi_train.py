@@ -607,6 +607,27 @@ class WarmStart(unittest.TestCase):
             with self.assertRaises(SystemExit):
                 train.train(train.parser().parse_args(["--out", b, "--init", f"{a}/checkpoint.pt", "--size", "cpu"] + base))
 
+    def test_train_nets_changes_only_the_named_networks(self):
+        import torch
+        base = ["--batch", "2", "--episodes", "2", "--length", "8", "--threads", "2", "--device", "cpu",
+                "--no-export"]
+        with tempfile.TemporaryDirectory() as a, tempfile.TemporaryDirectory() as b:
+            train.train(train.parser().parse_args(["--out", a, "--steps", "1"] + base))
+            first = torch.load(f"{a}/checkpoint.pt", weights_only=False)
+            m = train.train(train.parser().parse_args(
+                ["--out", b, "--init", f"{a}/checkpoint.pt", "--train-nets", "act", "--steps", "3",
+                 "--lr", "1e-2", "--state-noise-gaze-px", "1"] + base))
+            self.assertEqual({k for row in m["log"] for k in row} - {"step", "elapsed_s"}, {"act"})
+            again = torch.load(f"{b}/checkpoint.pt", weights_only=False)
+            for net, sd in first["state_dicts"].items():
+                same = all(torch.equal(again["state_dicts"][net][k], v) for k, v in sd.items())
+                self.assertEqual(same, net != "act", net)
+            for bad in (["--train-nets", "act,bogus", "--init", f"{a}/checkpoint.pt"],  # unknown name
+                        ["--train-nets", "act"],  # nothing to take the other networks from
+                        ["--train-nets", "neck", "--no-neck", "--init", f"{a}/checkpoint.pt"]):
+                with self.assertRaises(SystemExit, msg=bad):
+                    train.train(train.parser().parse_args(["--out", b, "--steps", "1"] + bad + base))
+
 
 class GazeShift(unittest.TestCase):
     """finetune_gaze's translation augmentation moves image and label together and keeps both
