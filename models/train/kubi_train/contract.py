@@ -25,6 +25,21 @@ MIN_IMAGE_SIDE = 64
 MAX_IMAGE_SIDE = 8192
 
 
+#: The camera's field of view per eye (degrees; the ZED Mini's, as ``kubi_protocol::geometry``).
+CAMERA_HFOV_DEG = 108.0
+CAMERA_VFOV_DEG = 57.0
+
+
+def pixels_per_rad(width: int, height: int) -> tuple[float, float]:
+    """The pinhole focal lengths (fx, fy) in pixels of a ``width``×``height`` image of the
+    camera (``kubi_protocol::camera::Intrinsics::from_fov``): near the image centre a turn of
+    the camera by δ rad moves the scene by about f·δ px."""
+    import math
+
+    return ((width / 2) / math.tan(math.radians(CAMERA_HFOV_DEG) / 2),
+            (height / 2) / math.tan(math.radians(CAMERA_VFOV_DEG) / 2))
+
+
 def crop_for_width(width: int) -> int:
     """Side of every crop (fine gaze, ACT's foveal crops) for images ``width`` wide: the paper's
     share of the width, ``round(224 · width / 1280)`` with halves rounded up (integer arithmetic,

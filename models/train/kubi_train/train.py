@@ -16,7 +16,9 @@ episodes (90/10 split by episode, as the paper) and takes one Adam step for each
 
 ``--init CHECKPOINT --train-nets act`` (a comma list of coarse, fine, act, neck) goes on training
 only those networks from an earlier run; the others keep the checkpoint's weights, byte for byte
-in the export, and their losses are not computed.
+in the export, and their losses are not computed. ``--init-nets coarse,fine,neck`` takes only
+those from the checkpoint (with ``--train-nets act``: a new ACT beside an earlier run's gaze and
+neck).
 
 Writes ``OUT/metrics.json`` (config, losses every ``--log-every`` steps, test-split metrics),
 ``OUT/checkpoint.pt`` (state dicts + config) and ``OUT/onnx/`` (graphs + manifest.json).
@@ -37,6 +39,7 @@ import torch.nn.functional as F
 
 from . import data as data_mod
 from . import nets as nets_mod
+from .contract import pixels_per_rad
 from .export import export_all
 
 
@@ -82,10 +85,44 @@ def train_nets(arg: str | None, with_neck: bool, init: str | None) -> frozenset[
     return names
 
 
+def noisy_state(state: torch.Tensor, state_noise: tuple[float, float], generator: torch.Generator | None,
+                consistent: tuple[float, float] | None = None) -> torch.Tensor:
+    """ACT's state with Gaussian noise: ``state_noise[0]`` px on the gaze columns,
+    ``state_noise[1]`` rad on the neck's (with one). ``consistent`` (fx, fy, px per rad): the
+    neck's noise δ also moves the gaze as the apple would move in the image when the head points
+    δ off — fx·cos(pitch)·δyaw to the right (yaw turns about the vertical, seen through a camera
+    pitched down), −fy·δpitch (pitching down moves the scene up) — in both eyes."""
+    st = state.clone()
+    noise = torch.randn(st.shape, generator=generator).to(st.device)
+    st[:, GAZE_COLS] += state_noise[0] * noise[:, GAZE_COLS]
+    if st.shape[1] >= NECK_COLS.stop:
+        d = state_noise[1] * noise[:, NECK_COLS]
+        st[:, NECK_COLS] += d
+        if consistent is not None:
+            fx, fy = consistent
+            dx = fx * torch.cos(state[:, NECK_COLS.start + 1]) * d[:, 0]
+            dy = -fy * d[:, 1]
+            st[:, GAZE_COLS] += torch.stack([dx, dy, dx, dy], dim=1)
+    return st
+
+
+#: ``NETS`` names → the checkpoint's module names (``Nets.modules``).
+MODULE = {"coarse": "gaze_coarse", "fine": "gaze_fine", "act": "act", "neck": "neck"}
+
+
+def init_nets(arg: str | None) -> set[str]:
+    """``--init-nets``: the module names to load from ``--init`` (all by default)."""
+    names = set(MODULE) if arg is None else {x.strip() for x in arg.split(",") if x.strip()}
+    if not names or names - set(MODULE):
+        raise SystemExit(f"train: --init-nets {arg!r}: expected a comma list of {', '.join(NETS)}")
+    return {MODULE[x] for x in names}
+
+
 def losses(n: nets_mod.Nets, b: dict[str, np.ndarray], device: torch.device = torch.device("cpu"),
            neck_weighting: float | None = None, state_noise: tuple[float, float] | None = None,
            generator: torch.Generator | None = None,
-           only: frozenset[str] | None = None) -> dict[str, torch.Tensor]:
+           only: frozenset[str] | None = None,
+           consistent: tuple[float, float] | None = None) -> dict[str, torch.Tensor]:
     """Each network's loss on one batch (a dict from ``Samples.batch``), computed on ``device``
     (where the networks are).
 
@@ -95,17 +132,16 @@ def losses(n: nets_mod.Nets, b: dict[str, np.ndarray], device: torch.device = to
     on uniformly weighted frames the net learns the median (too little motion where the head
     should turn). ``state_noise`` (gaze px, neck rad): Gaussian noise on ACT's gaze and neck
     inputs (training only), so that the arm does not hang on their exact values — in closed
-    loop they come from the learned gaze and neck and differ from the demonstrations'. ``only``:
+    loop they come from the learned gaze and neck and differ from the demonstrations'.
+    ``consistent`` (fx, fy px per rad, ``contract.pixels_per_rad``): the neck noise also moves
+    the gaze inputs as the apple would move in the image when the head points that far off
+    (``--state-noise-consistent``), so the pair still points at the same apple and ACT learns
+    where it is from the two together, not from the neck alone. ``only``:
     the networks (``NETS`` names) whose losses to compute; all by default."""
     want = (lambda k: True) if only is None else only.__contains__
     bt = to_device(b, device)
     if state_noise is not None and any(s > 0 for s in state_noise):
-        st = bt["state"].clone()
-        noise = torch.randn(st.shape, generator=generator).to(device)
-        st[:, GAZE_COLS] += state_noise[0] * noise[:, GAZE_COLS]
-        if st.shape[1] >= NECK_COLS.stop:
-            st[:, NECK_COLS] += state_noise[1] * noise[:, NECK_COLS]
-        bt["state"] = st
+        bt["state"] = noisy_state(bt["state"], state_noise, generator, consistent)
     out: dict[str, torch.Tensor] = {}
     # With translation augmentation (``--gaze-shift-prob``) the gaze nets see shifted copies;
     # ACT and the neck see the frames as recorded.
@@ -250,10 +286,16 @@ def train(args) -> dict:
         ck = torch.load(args.init, map_location="cpu", weights_only=False)
         if ck["config"] != cfg.to_dict() or ck.get("crop") != crop:
             raise SystemExit(f"train: --init {args.init}: other networks (config or crop differ)")
+        taken = init_nets(args.init_nets)
+        frozen = {MODULE[k] for k in NETS if only is not None and k not in only} & set(n.modules())
+        if frozen - taken:
+            raise SystemExit(f"train: {', '.join(sorted(frozen - taken))} neither trained (--train-nets) "
+                             f"nor taken from --init (--init-nets)")
         for k, m in n.modules().items():
-            m.load_state_dict(ck["state_dicts"][k])
-            m.to(device)
-        print(f"train: weights from {args.init}")
+            if k in taken:
+                m.load_state_dict(ck["state_dicts"][k])
+                m.to(device)
+        print(f"train: weights from {args.init}" + ("" if args.init_nets is None else f" ({', '.join(sorted(taken))})"))
     for m in n.modules().values():
         m.train()
     rng = np.random.default_rng(args.seed)
@@ -300,6 +342,7 @@ def train(args) -> dict:
         tmp.replace(state_path)  # atomic: a kill mid-save keeps the previous state
 
     noise = (args.state_noise_gaze_px, args.state_noise_neck_rad)
+    consistent = pixels_per_rad(*ds.image_size) if args.state_noise_consistent else None
     t0 = time.perf_counter() - elapsed_before
     print(f"train: {len(train_s)} frames from {len(train_eps)} episodes (test: {len(test_eps)}), "
           f"size={args.size}, crop={crop}, variant={'neck' if with_neck else 'no_neck'}, steps={args.steps}, device={device}")
@@ -307,7 +350,7 @@ def train(args) -> dict:
         ns = rng.integers(0, len(train_s), args.batch).tolist()
         shift = args.gaze_shift_prob > 0 and (only is None or bool(only & {"coarse", "fine"}))
         b = train_s.batch(ns, (args.gaze_shift_prob, shift_rng) if shift else None)
-        ls = losses(n, b, device, args.neck_weighting, noise, gen, only)
+        ls = losses(n, b, device, args.neck_weighting, noise, gen, only, consistent)
         for k, opt in opts.items():
             opt.zero_grad(set_to_none=True)
         sum(ls.values()).backward()
@@ -378,6 +421,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--checkpoint-every", type=int, default=250)
     ap.add_argument("--init", default=None, metavar="CHECKPOINT",
                     help="start from an earlier run's checkpoint.pt (same --size and data) instead of random weights")
+    ap.add_argument("--init-nets", default=None, metavar="NETS",
+                    help="with --init: take only these networks' weights from it (comma list of coarse, "
+                         "fine, act, neck); the others start fresh from --seed")
     ap.add_argument("--train-nets", default=None, metavar="NETS",
                     help="with --init: train only these networks (comma list of coarse, fine, act, neck); "
                          "the others keep the checkpoint's weights")
@@ -391,6 +437,10 @@ def parser() -> argparse.ArgumentParser:
                     help="training only: Gaussian noise (px) on ACT's gaze inputs")
     ap.add_argument("--state-noise-neck-rad", type=float, default=0.0,
                     help="training only: Gaussian noise (rad) on ACT's neck inputs")
+    ap.add_argument("--state-noise-consistent", action="store_true",
+                    help="training only: the neck noise also shifts ACT's gaze inputs by the pixels the "
+                         "apple would move in the image (fx·cos(pitch)·δyaw, −fy·δpitch), so the noisy "
+                         "neck and gaze still point at the same apple (independent gaze noise on top)")
     ap.add_argument("--gaze-shift-prob", type=float, default=0.0,
                     help="training only: share of frames the gaze nets see shifted with their label "
                          "(finetune_gaze's translation augmentation; the apple then appears anywhere "

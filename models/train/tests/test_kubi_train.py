@@ -323,6 +323,29 @@ class RobustTraining(unittest.TestCase):
         torch.manual_seed(1)  # the CVAE's z is drawn: the same draw in every call
         return {k: float(v) for k, v in train.losses(self.n, b, **kw).items()}
 
+    def test_consistent_neck_noise_moves_the_gaze_where_the_apple_would_show(self):
+        import torch
+
+        from kubi_train import contract
+
+        st = torch.zeros(3, 16)
+        st[:, 14] = torch.tensor([0.1, -0.4, 0.0])  # yaw
+        st[:, 15] = torch.tensor([0.0, 0.6, 1.0])  # pitch, down
+        fx, fy = contract.pixels_per_rad(448, 252)
+        self.assertAlmostEqual(fx, 224 / math.tan(math.radians(54)), places=6)
+        draw = lambda c: train.noisy_state(st, (0.0, 0.02), torch.Generator().manual_seed(3), c)
+        plain, moved = draw(None), draw((fx, fy))
+        d = plain[:, 14:16] - st[:, 14:16]
+        self.assertTrue(torch.equal(plain[:, 14:16], moved[:, 14:16]), "the same neck draw")
+        self.assertTrue(bool((d.abs() > 0).all()))
+        self.assertTrue(torch.equal(plain[:, 10:14], st[:, 10:14]), "no gaze noise asked")
+        want_x = fx * torch.cos(st[:, 15]) * d[:, 0]
+        want_y = -fy * d[:, 1]
+        for col, want in ((10, want_x), (11, want_y), (12, want_x), (13, want_y)):
+            torch.testing.assert_close(moved[:, col], want)
+        # The arm's columns are never touched.
+        self.assertTrue(torch.equal(moved[:, :10], st[:, :10]))
+
     def test_weighting_with_no_floor_counts_only_frames_whose_head_moves(self):
         b = self.samples.batch([0, 3, 5])
         # Frame 0's head moves; the others' are made still (targets zero, not padded).
@@ -622,9 +645,19 @@ class WarmStart(unittest.TestCase):
             for net, sd in first["state_dicts"].items():
                 same = all(torch.equal(again["state_dicts"][net][k], v) for k, v in sd.items())
                 self.assertEqual(same, net != "act", net)
+            # A new ACT beside the earlier gaze and neck: ACT's weights are a fresh start's.
+            c = tempfile.mkdtemp()
+            train.train(train.parser().parse_args(
+                ["--out", c, "--init", f"{a}/checkpoint.pt", "--init-nets", "coarse,fine,neck",
+                 "--train-nets", "act", "--steps", "1", "--lr", "0"] + base))
+            fresh = torch.load(f"{c}/checkpoint.pt", weights_only=False)["state_dicts"]
+            self.assertTrue(all(torch.equal(fresh["neck"][k], v) for k, v in first["state_dicts"]["neck"].items()))
+            self.assertFalse(all(torch.equal(fresh["act"][k], v) for k, v in first["state_dicts"]["act"].items()))
             for bad in (["--train-nets", "act,bogus", "--init", f"{a}/checkpoint.pt"],  # unknown name
                         ["--train-nets", "act"],  # nothing to take the other networks from
-                        ["--train-nets", "neck", "--no-neck", "--init", f"{a}/checkpoint.pt"]):
+                        ["--train-nets", "neck", "--no-neck", "--init", f"{a}/checkpoint.pt"],
+                        # fine and neck would be neither trained nor loaded
+                        ["--train-nets", "act", "--init-nets", "coarse", "--init", f"{a}/checkpoint.pt"]):
                 with self.assertRaises(SystemExit, msg=bad):
                     train.train(train.parser().parse_args(["--out", b, "--steps", "1"] + bad + base))
 
