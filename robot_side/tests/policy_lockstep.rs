@@ -101,9 +101,12 @@ async fn run(delay_steps: u32) -> (End, AgentCounters, f64) {
         assert!(t0.elapsed() < WAIT, "the lockstep run did not finish");
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    let counters = robot.stats().snapshot();
+    let stats = robot.stats().clone();
     let moved = robot.motion().unwrap().tool_m;
     let sim = robot.stop().unwrap();
+    // Read once every thread has ended: when the loop finishes, the camera may still be
+    // publishing the last frame it exposed (a read at `finished()` saw 59 or 60).
+    let counters = stats.snapshot();
     done.store(true, Ordering::Relaxed);
     task.await.unwrap();
     let w = sim.world();
@@ -117,6 +120,16 @@ async fn run(delay_steps: u32) -> (End, AgentCounters, f64) {
     (end, counters, moved)
 }
 
+/// The counters without the last frame's query and reply: the loop's end stops the policy
+/// thread, which may or may not have sent that query yet.
+fn settled(c: &AgentCounters) -> AgentCounters {
+    AgentCounters {
+        policy_queries: 0,
+        policy_replies: 0,
+        ..*c
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn lockstep_policy_runs_repeat_bit_for_bit_and_injected_delay_shifts_coverage() {
     let (a, ca, moved) = run(0).await;
@@ -125,11 +138,18 @@ async fn lockstep_policy_runs_repeat_bit_for_bit_and_injected_delay_shifts_cover
     // Every frame of the run is an observation and each got its answer before the next tick.
     let frames = ca.frames_published;
     assert!(frames >= 59, "only {frames} frames in 2 s");
-    assert_eq!(ca.policy_queries, frames, "{ca:?}");
-    assert_eq!(ca.policy_replies, ca.policy_queries, "{ca:?}");
+    assert!((frames - 1..=frames).contains(&ca.policy_queries), "{ca:?}");
+    assert!(
+        (ca.policy_queries - 1..=ca.policy_queries).contains(&ca.policy_replies),
+        "{ca:?}"
+    );
     assert_eq!(ca.policy_errors, 0);
     assert_eq!(ca.policy_stalls, 0, "a waiting loop never stalls: {ca:?}");
-    assert_eq!(ca, cb, "counters differ between two identical runs");
+    assert_eq!(
+        settled(&ca),
+        settled(&cb),
+        "counters differ between two identical runs"
+    );
     // The chunks were executed, not only received: the tool went up and sideways.
     assert!(moved > 0.02, "the tool moved only {moved} m");
     let (d, cd, _) = run(3).await;
@@ -146,7 +166,7 @@ async fn lockstep_policy_runs_repeat_bit_for_bit_and_injected_delay_shifts_cover
     let (e, ce, moved_e) = run(12).await;
     let (f, cf, _) = run(12).await;
     assert_eq!(e, f, "two lockstep runs at 12 steps of delay differ");
-    assert_eq!(ce, cf);
+    assert_eq!(settled(&ce), settled(&cf));
     assert_eq!(ce.policy_uncovered, ca.policy_uncovered + 12, "{ce:?}");
     assert_eq!(ce.policy_waiting, ce.policy_uncovered, "{ce:?}");
     assert_eq!((ce.policy_gaps, ce.policy_stalls), (0, 0), "{ce:?}");

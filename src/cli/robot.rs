@@ -54,6 +54,12 @@ fn check(config: &std::path::Path) -> Result<()> {
                     "  robot mode {}, safety mode {}, runtime state {}",
                     s.robot_mode, s.safety_mode, s.runtime_state
                 );
+                for t in &p.messages {
+                    println!(
+                        "  controller said: {}",
+                        kubi_robot::drivers::ur::message_line(t)
+                    );
+                }
                 match &p.arm_fault {
                     Some(f) => {
                         failed += 1;

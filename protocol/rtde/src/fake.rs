@@ -78,6 +78,8 @@ struct Shared {
     /// Faults.
     stalled: bool,
     drop_now: bool,
+    /// Text messages to send the client, in order, on its next tick.
+    outbox: Vec<TextMessage>,
 }
 
 /// The fake controller: a thread serving one client at a time on `127.0.0.1:0`.
@@ -154,6 +156,7 @@ impl FakeController {
             stats: FakeStats::default(),
             stalled: false,
             drop_now: false,
+            outbox: Vec::new(),
         }));
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
@@ -211,6 +214,12 @@ impl FakeController {
 
     pub fn stats(&self) -> FakeStats {
         self.lock().stats.clone()
+    }
+
+    /// Send the client a text message (as a controller reports a protective stop's cause),
+    /// on its session's next tick.
+    pub fn send_text(&self, message: TextMessage) {
+        self.lock().outbox.push(message);
     }
 }
 
@@ -326,7 +335,11 @@ impl<'a> Session<'a> {
                     script(vars, dt);
                 }
                 let stalled = s.stalled;
+                let outbox = std::mem::take(&mut s.outbox);
                 drop(s);
+                for t in outbox {
+                    self.send(&ControllerPackage::Text(t))?;
+                }
                 if self.started
                     && !stalled
                     && now >= next_send

@@ -11,7 +11,9 @@
 //! (setpoints, a new sequence number, mode *servo*); the program follows with `servoj` and the
 //! RTDE watchdog stops it when packages stop arriving for 0.1 s. Each [`Arm::read`] takes the
 //! newest state package; a protective or emergency stop, a robot not running, or the program
-//! not running is a [`HwError`] that names it (the agent then holds).
+//! not running is a [`HwError`] that names it (the agent then holds). The controller's text
+//! messages (its log) go to `tracing` at their level; the newest error or exception is kept
+//! ([`UrArm::last_alarm`]) and added to a fault's text, since it says why the arm stopped.
 //!
 //! Must not: limit or shape motion (the safety layer did, before `set_target`), reconnect on
 //! its own, or send any program but [`SERVO_SCRIPT`]. **Never run against a real controller or
@@ -22,11 +24,12 @@ use std::io::Write;
 use std::net::{SocketAddr, TcpStream};
 use std::time::{Duration, Instant};
 
+use kubi_rtde::codec::Level;
 use kubi_rtde::modes::{
     ROBOT_MODE_RUNNING, RUNTIME_STATE_PLAYING, SAFETY_MODE_NORMAL, SAFETY_MODE_REDUCED,
     safety_mode_name,
 };
-use kubi_rtde::{ControllerVersion, Recipe, RtdeClient, RtdeError, Value};
+use kubi_rtde::{ControllerVersion, Recipe, RtdeClient, RtdeError, TextMessage, Value};
 
 use crate::hardware::{Arm, ArmReading, HwError};
 
@@ -197,6 +200,8 @@ pub struct UrProbe {
     pub rate_hz: f64,
     /// A safety stop, no power, brakes on (None: the arm could move).
     pub arm_fault: Option<String>,
+    /// The text messages the controller sent while it was read (its log: why it stopped).
+    pub messages: Vec<TextMessage>,
 }
 
 /// `kubi robot check`'s look at a controller: RTDE protocol 2, its version, the output recipe
@@ -236,6 +241,7 @@ pub fn probe(config: &UrConfig, packages: usize) -> Result<UrProbe, UrError> {
         packages: n,
         rate_hz,
         arm_fault: state.arm_fault(),
+        messages: client.take_messages(),
     })
 }
 
@@ -247,6 +253,13 @@ pub struct UrArm {
     config: UrConfig,
     seq: i32,
     last: UrState,
+    /// The newest error or exception the controller reported in a text message.
+    last_alarm: Option<TextMessage>,
+}
+
+/// A controller text message as one line: `level [source] message`.
+pub fn message_line(t: &TextMessage) -> String {
+    format!("{:?} [{}] {}", t.level, t.source, t.message)
 }
 
 impl UrArm {
@@ -274,6 +287,7 @@ impl UrArm {
             seq: last.acted_seq,
             config,
             last,
+            last_alarm: None,
         };
         // Hold where the arm is before the program runs: its first servoj target is here.
         arm.write(&last.q, MODE_HOLD)?;
@@ -290,7 +304,7 @@ impl UrArm {
             }
         }
         if let Some(f) = arm.last.fault() {
-            return Err(UrError::Fault(f));
+            return Err(UrError::Fault(arm.fault_text(f)));
         }
         Ok(arm)
     }
@@ -335,10 +349,37 @@ impl UrArm {
         Ok(self.client.send(&self.inputs, &values)?)
     }
 
+    /// The newest error or exception the controller reported (a text message), if any.
+    pub fn last_alarm(&self) -> Option<&TextMessage> {
+        self.last_alarm.as_ref()
+    }
+
     fn receive(&mut self) -> Result<UrState, UrError> {
-        let o = self.client.receive(self.config.timeout)?;
-        self.last = UrState::from_values(&o.values).ok_or(UrError::BadState)?;
+        let o = self.client.receive(self.config.timeout);
+        // The controller's text messages go to the log whatever the read gave: they say why
+        // it stopped.
+        for t in self.client.take_messages() {
+            match t.level {
+                Level::Exception | Level::Error => {
+                    tracing::error!(source = %t.source, "UR controller: {}", t.message);
+                    self.last_alarm = Some(t);
+                }
+                Level::Warning => {
+                    tracing::warn!(source = %t.source, "UR controller: {}", t.message)
+                }
+                _ => tracing::info!(source = %t.source, "UR controller: {}", t.message),
+            }
+        }
+        self.last = UrState::from_values(&o?.values).ok_or(UrError::BadState)?;
         Ok(self.last)
+    }
+
+    /// A fault's text, with the controller's newest alarm when it sent one.
+    fn fault_text(&self, fault: String) -> String {
+        match &self.last_alarm {
+            Some(t) => format!("{fault}; the controller's last alarm: {}", message_line(t)),
+            None => fault,
+        }
     }
 }
 
@@ -350,7 +391,7 @@ impl Arm for UrArm {
     fn read(&mut self) -> Result<ArmReading, HwError> {
         let s = self.receive().map_err(hw)?;
         if let Some(f) = s.fault() {
-            return Err(HwError::new("arm", f));
+            return Err(HwError::new("arm", self.fault_text(f)));
         }
         Ok(ArmReading { q: s.q, qd: s.qd })
     }
@@ -518,7 +559,10 @@ mod tests {
         assert!(p.rate_hz > 0.0 && p.rate_hz <= 510.0, "{p:?}");
         assert_eq!(p.arm_fault, None);
         assert!(f.received.lock().unwrap().is_empty(), "no program sent");
-        // A protective stop is reported, and the probe still succeeds (it only looks).
+        assert!(p.messages.is_empty(), "{p:?}");
+        // A protective stop is reported with what the controller said, and the probe still
+        // succeeds (it only looks).
+        f.rtde.send_text(alarm());
         f.rtde
             .set_var("safety_mode", Value::Int32(SAFETY_MODE_PROTECTIVE_STOP));
         let p = probe(&f.config(), 2).unwrap();
@@ -526,6 +570,7 @@ mod tests {
             p.arm_fault.as_deref().unwrap_or("").contains("protective"),
             "{p:?}"
         );
+        assert_eq!(p.messages, vec![alarm()]);
     }
 
     #[test]
@@ -603,11 +648,28 @@ mod tests {
         assert_eq!(f.rtde.var("actual_q"), before);
     }
 
+    /// What a controller reports before a protective stop.
+    fn alarm() -> TextMessage {
+        TextMessage {
+            message: "C153A1: Protective stop: collision detected".into(),
+            source: "Controller".into(),
+            level: Level::Error,
+        }
+    }
+
     #[test]
-    fn a_protective_stop_is_a_fault_that_names_it() {
+    fn a_protective_stop_is_a_fault_that_names_it_and_what_the_controller_said() {
         let f = FakeUr::spawn(Q0);
         let mut arm = UrArm::connect(f.config()).unwrap();
         arm.read().unwrap();
+        assert!(arm.last_alarm().is_none());
+        // The controller's message goes out before the first state package of the stop.
+        f.rtde.send_text(TextMessage {
+            message: "speed scaling active".into(),
+            source: "Controller".into(),
+            level: Level::Info,
+        });
+        f.rtde.send_text(alarm());
         f.rtde
             .set_var("safety_mode", Value::Int32(SAFETY_MODE_PROTECTIVE_STOP));
         let deadline = Instant::now() + Duration::from_secs(2);
@@ -619,6 +681,13 @@ mod tests {
             }
         };
         assert!(err.detail.contains("protective stop"), "{err}");
+        assert!(
+            err.detail
+                .contains("C153A1: Protective stop: collision detected"),
+            "{err}"
+        );
+        // An info message is logged, not kept as the alarm.
+        assert_eq!(arm.last_alarm(), Some(&alarm()));
         // Non-finite targets never reach the controller as setpoints.
         let mut bad = Q0;
         bad[2] = f64::NAN;
