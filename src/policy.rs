@@ -260,8 +260,9 @@ pub enum Mode {
     /// fixed time; the same placement and the same models give the same run, bit for bit,
     /// however fast the machine is.
     Deterministic,
-    /// Real time, as deployed: the loop paced to the wall clock, replies asynchronous (at most
-    /// one query in flight; the robot holds after the watchdog), so outcomes depend on speed.
+    /// Real time, as deployed: the loop paced to the wall clock, replies asynchronous (the
+    /// executor asks ahead, several queries in flight when needed, and holds only when no chunk
+    /// covers the step or the server is gone), so outcomes depend on speed.
     Deployed,
 }
 

@@ -70,7 +70,11 @@ const VARIED_EXPERT: &[&str] = &[
 /// training. The augmentation (session 10): demonstrations show the apple almost only near the
 /// image centre (the expert fixates it), so the gaze nets missed it at the bottom edge, where the
 /// learned neck brings it first; fine-tuned with it, the session 9 model went from 0/4 to 4/4 on
-/// the wholly out-of-view probe cells (docs/experiment.md, session 10).
+/// the wholly out-of-view probe cells (docs/experiment.md, session 10). The consistent neck noise
+/// (session 11): the neck's noise also moves ACT's gaze inputs where the apple would then show,
+/// so the pair still points at one apple; an ACT trained with it had no `grasp_missed` in a
+/// whole pass against the committed model's 6 (its other failures are ACT not starting, which
+/// its neighbours without it share).
 const ROBUST_TRAINING: &[&str] = &[
     "--neck-weighting",
     "0.01",
@@ -78,6 +82,7 @@ const ROBUST_TRAINING: &[&str] = &[
     "4",
     "--state-noise-neck-rad",
     "0.02",
+    "--state-noise-consistent",
     "--gaze-shift-prob",
     "0.5",
 ];

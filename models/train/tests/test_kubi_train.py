@@ -634,7 +634,8 @@ class WarmStart(unittest.TestCase):
         import torch
         base = ["--batch", "2", "--episodes", "2", "--length", "8", "--threads", "2", "--device", "cpu",
                 "--no-export"]
-        with tempfile.TemporaryDirectory() as a, tempfile.TemporaryDirectory() as b:
+        with tempfile.TemporaryDirectory() as a, tempfile.TemporaryDirectory() as b, \
+                tempfile.TemporaryDirectory() as c:
             train.train(train.parser().parse_args(["--out", a, "--steps", "1"] + base))
             first = torch.load(f"{a}/checkpoint.pt", weights_only=False)
             m = train.train(train.parser().parse_args(
@@ -646,7 +647,6 @@ class WarmStart(unittest.TestCase):
                 same = all(torch.equal(again["state_dicts"][net][k], v) for k, v in sd.items())
                 self.assertEqual(same, net != "act", net)
             # A new ACT beside the earlier gaze and neck: ACT's weights are a fresh start's.
-            c = tempfile.mkdtemp()
             train.train(train.parser().parse_args(
                 ["--out", c, "--init", f"{a}/checkpoint.pt", "--init-nets", "coarse,fine,neck",
                  "--train-nets", "act", "--steps", "1", "--lr", "0"] + base))
