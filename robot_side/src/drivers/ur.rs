@@ -688,10 +688,22 @@ mod tests {
         );
         // An info message is logged, not kept as the alarm.
         assert_eq!(arm.last_alarm(), Some(&alarm()));
-        // Non-finite targets never reach the controller as setpoints.
+        // Non-finite targets never reach the controller as setpoints: the driver sends a hold
+        // instead (a new sequence number in mode hold), and the registers stay finite once
+        // the fake has that package.
+        let seq_before = f.rtde.var("input_int_register_24");
         let mut bad = Q0;
         bad[2] = f64::NAN;
         assert!(arm.set_target(&bad).is_err());
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while f.rtde.var("input_int_register_24") == seq_before {
+            assert!(Instant::now() < deadline, "the hold package never arrived");
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        assert_eq!(
+            f.rtde.var("input_int_register_25"),
+            Some(Value::Int32(MODE_HOLD))
+        );
         assert!((0..6).all(|i| {
             f.rtde
                 .var(&format!("input_double_register_{}", 24 + i))
