@@ -64,8 +64,18 @@ def reasons(skipped: list[tuple[str, str]]) -> str:
     return ", ".join(f"{why} × {n}" for why, n in counts.items()) or "none"
 
 
-#: The networks, by the names ``--train-nets`` and the loss log use.
-NETS = ("coarse", "fine", "act", "neck")
+#: The networks: the names ``--train-nets``/``--init-nets`` and the loss log use → the
+#: checkpoint's module names (``Nets.modules``).
+MODULE = {"coarse": "gaze_coarse", "fine": "gaze_fine", "act": "act", "neck": "neck"}
+NETS = tuple(MODULE)
+
+
+def net_list(flag: str, arg: str) -> frozenset[str]:
+    """A ``--train-nets``/``--init-nets`` value: a non-empty comma list of ``NETS`` names."""
+    names = frozenset(x.strip() for x in arg.split(",") if x.strip())
+    if not names or names - set(NETS):
+        raise SystemExit(f"train: {flag} {arg!r}: expected a comma list of {', '.join(NETS)}")
+    return names
 
 
 def train_nets(arg: str | None, with_neck: bool, init: str | None) -> frozenset[str] | None:
@@ -74,10 +84,7 @@ def train_nets(arg: str | None, with_neck: bool, init: str | None) -> frozenset[
     somewhere)."""
     if arg is None:
         return None
-    names = frozenset(x.strip() for x in arg.split(",") if x.strip())
-    unknown = sorted(names - set(NETS))
-    if unknown or not names:
-        raise SystemExit(f"train: --train-nets {arg!r}: expected a comma list of {', '.join(NETS)}")
+    names = net_list("--train-nets", arg)
     if "neck" in names and not with_neck:
         raise SystemExit("train: --train-nets neck: the no-neck variant has no neck network")
     if init is None:
@@ -104,18 +111,6 @@ def noisy_state(state: torch.Tensor, state_noise: tuple[float, float], generator
             dy = -fy * d[:, 1]
             st[:, GAZE_COLS] += torch.stack([dx, dy, dx, dy], dim=1)
     return st
-
-
-#: ``NETS`` names → the checkpoint's module names (``Nets.modules``).
-MODULE = {"coarse": "gaze_coarse", "fine": "gaze_fine", "act": "act", "neck": "neck"}
-
-
-def init_nets(arg: str | None) -> set[str]:
-    """``--init-nets``: the module names to load from ``--init`` (all by default)."""
-    names = set(MODULE) if arg is None else {x.strip() for x in arg.split(",") if x.strip()}
-    if not names or names - set(MODULE):
-        raise SystemExit(f"train: --init-nets {arg!r}: expected a comma list of {', '.join(NETS)}")
-    return {MODULE[x] for x in names}
 
 
 def losses(n: nets_mod.Nets, b: dict[str, np.ndarray], device: torch.device = torch.device("cpu"),
@@ -270,9 +265,9 @@ def train(args) -> dict:
     for m in n.modules().values():
         m.to(device)
     only = train_nets(args.train_nets, with_neck, args.init)
-    opts = {k: torch.optim.AdamW(m.parameters(), lr=args.lr, weight_decay=1e-4) for k, m in
-            {"coarse": n.coarse, "fine": n.fine, "act": n.act, "neck": n.neck}.items()
-            if m is not None and (only is None or k in only)}
+    modules = n.modules()
+    opts = {k: torch.optim.AdamW(modules[MODULE[k]].parameters(), lr=args.lr, weight_decay=1e-4)
+            for k in NETS if MODULE[k] in modules and (only is None or k in only)}
     # Cosine decay to a tenth of --lr over the run (constant with --lr-schedule constant).
     def lr_factor(step: int) -> float:
         if args.lr_schedule == "constant":
@@ -286,8 +281,8 @@ def train(args) -> dict:
         ck = torch.load(args.init, map_location="cpu", weights_only=False)
         if ck["config"] != cfg.to_dict() or ck.get("crop") != crop:
             raise SystemExit(f"train: --init {args.init}: other networks (config or crop differ)")
-        taken = init_nets(args.init_nets)
-        frozen = {MODULE[k] for k in NETS if only is not None and k not in only} & set(n.modules())
+        taken = {MODULE[k] for k in (NETS if args.init_nets is None else net_list("--init-nets", args.init_nets))}
+        frozen = {MODULE[k] for k in NETS if only is not None and k not in only} & set(modules)
         if frozen - taken:
             raise SystemExit(f"train: {', '.join(sorted(frozen - taken))} neither trained (--train-nets) "
                              f"nor taken from --init (--init-nets)")
@@ -296,6 +291,8 @@ def train(args) -> dict:
                 m.load_state_dict(ck["state_dicts"][k])
                 m.to(device)
         print(f"train: weights from {args.init}" + ("" if args.init_nets is None else f" ({', '.join(sorted(taken))})"))
+    elif args.init_nets is not None:
+        raise SystemExit("train: --init-nets needs --init")
     for m in n.modules().values():
         m.train()
     rng = np.random.default_rng(args.seed)
@@ -346,10 +343,12 @@ def train(args) -> dict:
     t0 = time.perf_counter() - elapsed_before
     print(f"train: {len(train_s)} frames from {len(train_eps)} episodes (test: {len(test_eps)}), "
           f"size={args.size}, crop={crop}, variant={'neck' if with_neck else 'no_neck'}, steps={args.steps}, device={device}")
+    # The gaze nets' shifted copies only where a gaze net trains.
+    shift = ((args.gaze_shift_prob, shift_rng)
+             if args.gaze_shift_prob > 0 and (only is None or bool(only & {"coarse", "fine"})) else None)
     for step in range(first, args.steps + 1):
         ns = rng.integers(0, len(train_s), args.batch).tolist()
-        shift = args.gaze_shift_prob > 0 and (only is None or bool(only & {"coarse", "fine"}))
-        b = train_s.batch(ns, (args.gaze_shift_prob, shift_rng) if shift else None)
+        b = train_s.batch(ns, shift)
         ls = losses(n, b, device, args.neck_weighting, noise, gen, only, consistent)
         for k, opt in opts.items():
             opt.zero_grad(set_to_none=True)

@@ -657,7 +657,8 @@ class WarmStart(unittest.TestCase):
                         ["--train-nets", "act"],  # nothing to take the other networks from
                         ["--train-nets", "neck", "--no-neck", "--init", f"{a}/checkpoint.pt"],
                         # fine and neck would be neither trained nor loaded
-                        ["--train-nets", "act", "--init-nets", "coarse", "--init", f"{a}/checkpoint.pt"]):
+                        ["--train-nets", "act", "--init-nets", "coarse", "--init", f"{a}/checkpoint.pt"],
+                        ["--init-nets", "act"]):  # nothing to take it from
                 with self.assertRaises(SystemExit, msg=bad):
                     train.train(train.parser().parse_args(["--out", b, "--steps", "1"] + bad + base))
 
