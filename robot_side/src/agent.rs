@@ -294,9 +294,11 @@ impl AgentHandle {
         self.join_all()
     }
 
-    /// Whether the control loop has ended (max_ticks reached, or a fatal error).
+    /// Whether the agent has ended (max_ticks reached, or a fatal error): the control loop and
+    /// the threads it stops at its end (the camera publishes the last frame it exposed before it
+    /// ends), so counters read after this are final.
     pub fn finished(&self) -> bool {
-        self.threads.first().is_none_or(|t| t.is_finished())
+        self.threads.iter().all(|t| t.is_finished())
     }
 
     fn join_all(&mut self) -> Result<(), AgentError> {

@@ -104,8 +104,8 @@ async fn run(delay_steps: u32) -> (End, AgentCounters, f64) {
     let stats = robot.stats().clone();
     let moved = robot.motion().unwrap().tool_m;
     let sim = robot.stop().unwrap();
-    // Read once every thread has ended: when the loop finishes, the camera may still be
-    // publishing the last frame it exposed (a read at `finished()` saw 59 or 60).
+    // Read once every thread has ended (`finished()` waits for the camera's last frame too;
+    // when it looked at the control loop only, a read saw 59 or 60 frames).
     let counters = stats.snapshot();
     done.store(true, Ordering::Relaxed);
     task.await.unwrap();
