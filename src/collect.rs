@@ -100,6 +100,15 @@ pub struct CollectArgs {
     /// `kubi_operator::expert::ExpertConfig::search_rad_s`.
     #[arg(long, default_value_t = kubi_operator::expert::SEARCH_RAD_S)]
     pub search_rad_s: f64,
+    /// The scripted operator's reaction time (s): it moves this long after the first camera frame
+    /// is on display, as a person would, so each episode's first frames show the robot at rest
+    /// (the state every evaluation starts from). 0: it moves as soon as it sees. See
+    /// `kubi_operator::expert::ExpertConfig::reaction_s`.
+    #[arg(long, default_value_t = kubi_operator::expert::REACTION_S)]
+    pub reaction_s: f64,
+    /// Vary the reaction time per episode: uniform in `--reaction-s` × (1 ± this fraction).
+    #[arg(long, default_value_t = 0.0)]
+    pub vary_reaction: f64,
 }
 
 /// How the expert of one episode behaves (drawn from the episode's seed).
@@ -114,6 +123,10 @@ pub struct ExpertLine {
     /// The head's search speed (rad/s; 0 or absent: no search, as before session 9).
     #[serde(default)]
     pub search_rad_s: f64,
+    /// The operator's reaction time after the first frame on display (s; absent: 0, the
+    /// scripted operator before session 12 moved before any frame was shown).
+    #[serde(default)]
+    pub reaction_s: f64,
 }
 
 impl CollectArgs {
@@ -131,6 +144,9 @@ impl CollectArgs {
         };
         let pace = base.pace * vary(self.vary_pace);
         let head_lag_s = base.head_lag_s * vary(self.vary_head_lag);
+        // Drawn after the others, so `--vary-reaction` leaves each episode's pace and lag as
+        // they were.
+        let reaction_s = self.reaction_s * vary(self.vary_reaction);
         ExpertConfig {
             neck: if self.no_neck {
                 NeckMode::Fixed
@@ -145,6 +161,7 @@ impl CollectArgs {
                 head_rad: self.perturb_head_rad,
             },
             search_rad_s: self.search_rad_s,
+            reaction_s,
             seed,
             ..base
         }
@@ -306,8 +323,14 @@ pub fn plan(a: &CollectArgs) -> Result<Vec<(usize, [f64; 3])>> {
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    if !(0.0..0.9).contains(&a.vary_pace) || !(0.0..0.9).contains(&a.vary_head_lag) {
-        bail!("--vary-pace and --vary-head-lag must be within 0..0.9");
+    if !(0.0..0.9).contains(&a.vary_pace)
+        || !(0.0..0.9).contains(&a.vary_head_lag)
+        || !(0.0..=1.0).contains(&a.vary_reaction)
+    {
+        bail!("--vary-pace and --vary-head-lag must be within 0..0.9, --vary-reaction 0..1");
+    }
+    if !(0.0..=5.0).contains(&a.reaction_s) {
+        bail!("--reaction-s must be within 0..5 s");
     }
     if !((0.0..=0.1).contains(&a.perturb_m)
         && (0.0..=0.3).contains(&a.perturb_head_rad)
@@ -393,7 +416,8 @@ pub async fn run(
             operator_mode: mode,
             notes: format!(
                 "kubi collect: scripted expert, seed {}, episode {}, grid {grid}, pace {:.3}, \
-                 head lag {:.3} s, hand offset σ {} m, head offset σ {} rad, τ {} s, search {} rad/s",
+                 head lag {:.3} s, hand offset σ {} m, head offset σ {} rad, τ {} s, search {} rad/s, \
+                 reaction {:.3} s",
                 a.seed,
                 k,
                 expert.pace,
@@ -401,7 +425,8 @@ pub async fn run(
                 expert.perturb.sigma_m,
                 expert.perturb.head_rad,
                 expert.perturb.tau_s,
-                expert.search_rad_s
+                expert.search_rad_s,
+                expert.reaction_s
             ),
         })?;
         let truth = robot.sim().clone();
@@ -467,6 +492,7 @@ pub async fn run(
                     perturb_tau_s: expert.perturb.tau_s,
                     perturb_head_rad: expert.perturb.head_rad,
                     search_rad_s: expert.search_rad_s,
+                    reaction_s: expert.reaction_s,
                 }),
                 seconds: record.seconds,
                 frames: frames_published,
@@ -491,8 +517,9 @@ pub async fn run(
     })
 }
 
-/// Append one JSON line (after a newline if a killed run left a torn line without one).
-fn wait_finished(
+/// The next episode the recorder closes, within `timeout` (a failure of the recorder is an
+/// error).
+pub(crate) fn wait_finished(
     events: &flume::Receiver<RecorderEvent>,
     timeout: Duration,
 ) -> Result<EpisodeSummary> {
@@ -590,6 +617,36 @@ mod tests {
             v.iter().cloned().fold(f64::MIN, f64::max) - v.iter().cloned().fold(f64::MAX, f64::min)
         };
         assert!(spread(|c| c.pace) > 0.2 && spread(|c| c.head_lag_s) > 0.1);
+        assert!(
+            e.iter()
+                .all(|c| c.reaction_s == kubi_operator::expert::REACTION_S)
+        );
+        // A varied reaction time changes nothing else of an episode's expert.
+        let reacting = args(&[
+            "--vary-pace",
+            "0.2",
+            "--vary-head-lag",
+            "0.3",
+            "--perturb-m",
+            "0.01",
+            "--reaction-s",
+            "0.3",
+            "--vary-reaction",
+            "0.5",
+        ]);
+        let r: Vec<ExpertConfig> = (0..40).map(|k| reacting.expert_for(k)).collect();
+        assert!(r.iter().all(|c| (0.15..0.45).contains(&c.reaction_s)));
+        let spread_r = |v: &[ExpertConfig]| {
+            let x: Vec<f64> = v.iter().map(|c| c.reaction_s).collect();
+            x.iter().cloned().fold(f64::MIN, f64::max) - x.iter().cloned().fold(f64::MAX, f64::min)
+        };
+        assert!(spread_r(&r) > 0.15);
+        for (a, b) in e.iter().zip(&r) {
+            assert_eq!(
+                (a.pace, a.head_lag_s, a.seed),
+                (b.pace, b.head_lag_s, b.seed)
+            );
+        }
         // The same seed and episode: the same expert, in every run.
         assert_eq!(
             varied.expert_for(7),
@@ -608,6 +665,8 @@ mod tests {
             ["--vary-pace", "0.95"],
             ["--perturb-m", "0.5"],
             ["--perturb-tau-s", "0"],
+            ["--reaction-s", "6"],
+            ["--vary-reaction", "1.5"],
         ] {
             assert!(plan(&args(&bad)).is_err(), "{bad:?}");
         }

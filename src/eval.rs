@@ -86,6 +86,40 @@ pub struct EvalArgs {
     /// at a time, instead of one server per job (the default; same answers, more memory).
     #[arg(long)]
     pub shared_server: bool,
+    /// Which trials keep their MCAP recording (the robot's stereo frames, state, mode and
+    /// `/tf`, as `kubi record` writes; open it in Foxglove) in `--out DIR/recordings/`, named
+    /// in the trial's line (`recording`): `failures` (the default: a failure can be opened;
+    /// ~20 MB per 25 s trial at 448×252), `all`, or `none`. Needs `--out`.
+    #[arg(long, value_enum, default_value_t = Keep::Failures)]
+    pub record: Keep,
+}
+
+/// Which trials keep their recording (`kubi eval --record`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Keep {
+    None,
+    Failures,
+    All,
+}
+
+/// The folder of the recordings inside `--out DIR`.
+pub const RECORDINGS: &str = "recordings";
+
+/// A trial's recording, relative to `--out DIR`.
+pub fn recording_name(p: &PlannedTrial, mode: Mode, hash: &str) -> String {
+    let mode = match mode {
+        Mode::Deterministic => "deterministic",
+        Mode::Deployed => "deployed",
+    };
+    let hash: String = hash
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+        .take(12)
+        .collect();
+    format!(
+        "{RECORDINGS}/{mode}-{hash}-g{:02}-s{}-t{}.mcap",
+        p.position, p.seed, p.trial
+    )
 }
 
 /// One trial of the plan.
@@ -401,6 +435,7 @@ fn to_record(
         wall_s: run.wall_s,
         robot: run.robot.clone(),
         software: crate::software_version(),
+        recording: None,
     })
 }
 
@@ -562,9 +597,20 @@ pub async fn eval(
         let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
         let mut workers = tokio::task::JoinSet::new();
         let logs_replies = gaze_file.is_some();
+        let record_into = match (&a.out, a.record) {
+            (Some(dir), Keep::Failures | Keep::All) => {
+                let folder = dir.join(RECORDINGS);
+                std::fs::create_dir_all(&folder)
+                    .with_context(|| format!("creating {}", folder.display()))?;
+                Some(dir.clone())
+            }
+            _ => None,
+        };
         for job in 0..jobs {
             let (bench, queue, tx) = (bench.clone(), queue.clone(), tx.clone());
             let seconds = a.seconds;
+            let (record_into, mode, hash) = (record_into.clone(), a.mode, hash.clone());
+            let policy = a.robot.policy.clone();
             workers.spawn(async move {
                 while !bench.stopped() {
                     let next = queue
@@ -578,6 +624,20 @@ pub async fn eval(
                         duration: Some(seconds),
                         trace: true,
                         replies: logs_replies,
+                        record: record_into.as_ref().map(|dir| {
+                            let info = kubi_protocol::messages::EpisodeInfo {
+                                task: crate::collect::TASK.to_owned(),
+                                apple_position: Some(p.apple),
+                                operator_mode: Default::default(),
+                                notes: format!(
+                                    "kubi eval trial, not teleoperation (operator_mode means \
+                                     nothing here): policy {policy} ({hash}), {mode:?} mode, \
+                                     grid {} seed {} trial {}, {seconds} s",
+                                    p.position, p.seed, p.trial
+                                ),
+                            };
+                            (dir.join(recording_name(&p, mode, &hash)), info)
+                        }),
                     };
                     let run = bench.episode_on(job, &spec).await;
                     if tx.send((i, p, run)).is_err() {
@@ -606,11 +666,22 @@ pub async fn eval(
                         ),
                         _ => Vec::new(),
                     };
-                    (
-                        to_record(&p, &r, a, &a.robot.policy, &hash).map_err(|e| format!("{e:#}")),
-                        r.last_error,
-                        lines,
-                    )
+                    let mut record =
+                        to_record(&p, &r, a, &a.robot.policy, &hash).map_err(|e| format!("{e:#}"));
+                    if let Some(summary) = &r.recording {
+                        // An errored trial keeps its file: it is what to look at.
+                        let keep = a.record == Keep::All
+                            || record.as_ref().map_or(true, |t| t.class != Class::Success);
+                        if keep {
+                            if let Ok(t) = record.as_mut() {
+                                t.recording = Some(recording_name(&p, a.mode, &hash));
+                            }
+                        } else {
+                            std::fs::remove_file(&summary.path)
+                                .with_context(|| format!("removing {}", summary.path.display()))?;
+                        }
+                    }
+                    (record, r.last_error, lines)
                 }
                 Err(e) => (Err(format!("{e:#}")), None, Vec::new()),
             };

@@ -89,8 +89,10 @@ pub struct RobotPolicyArgs {
     #[arg(long, default_value_t = kubi_robot::executor::ARM_WINDOW, value_parser = parse_window)]
     pub arm_window: usize,
     /// How overlapping chunks combine, arm and neck: `ensemble` (the paper's temporal
-    /// ensemble) or `lerobot-merge` (LeRobot async inference's `weighted_average`, 0.3 queued /
-    /// 0.7 new: issue #13's comparison, not a recommendation).
+    /// ensemble), `lerobot-merge` (LeRobot async inference's `weighted_average`, 0.3 queued /
+    /// 0.7 new) or `sync` (synchronous execution: one chunk at a time, its first 10 entries
+    /// from the step it arrives, the robot holding while the next query is out). The last two
+    /// are issue #13's comparisons, not recommendations.
     #[arg(long, default_value = "ensemble", value_parser = parse_blend)]
     pub blend: Blend,
     /// Per-eye camera size; must be the models' image size (default: the size in the
@@ -123,7 +125,7 @@ pub struct RunArgs {
 
 /// `--blend`: a [`Blend::name`].
 fn parse_blend(s: &str) -> Result<Blend, String> {
-    Blend::from_name(s).ok_or_else(|| format!("{s:?}: `ensemble` or `lerobot-merge`"))
+    Blend::from_name(s).ok_or_else(|| format!("{s:?}: `ensemble`, `lerobot-merge` or `sync`"))
 }
 
 /// `--arm-window`: 1 ..= the arm chunk's 50 entries.
@@ -408,6 +410,10 @@ pub struct EpisodeSpec {
     /// Keep the in-process model server's answers to this episode's observations
     /// ([`PolicyRun::replies`]), where the bench can ([`Bench::logs_replies`]).
     pub replies: bool,
+    /// Record the episode into this MCAP file, as `kubi record` writes a teleoperated one
+    /// (the robot's stereo frames, state, mode and `/tf`; Foxglove opens it), closed with the
+    /// plate check's outcome ([`PolicyRun::recording`]). Policy replies are not in it.
+    pub record: Option<(PathBuf, kubi_protocol::messages::EpisodeInfo)>,
 }
 
 /// The robot's state at its last tick, as it published it.
@@ -464,6 +470,8 @@ pub struct PolicyRun {
     /// The in-process model server's answers to this episode's observations, in the order
     /// answered (only with [`EpisodeSpec::replies`], where [`Bench::logs_replies`]).
     pub replies: Option<Vec<ServedReply>>,
+    /// The closed recording (only with [`EpisodeSpec::record`]).
+    pub recording: Option<kubi_record::EpisodeSummary>,
 }
 
 impl Bench {
@@ -713,6 +721,15 @@ impl Bench {
             l.on = true;
         }
         let sim_start_ns = setup.start_ns;
+        // Subscribed before the robot starts, so the file holds its first frame and state.
+        let recorder = match &spec.record {
+            Some((path, info)) => Some(
+                TrialRecorder::start(&self.link, &config, path, info.clone())
+                    .await
+                    .with_context(|| format!("recording into {}", path.display()))?,
+            ),
+            None => None,
+        };
         let wall0 = std::time::Instant::now();
         let robot = SimRobot::start_with(&self.link, setup, |sim| {
             if spec.trace {
@@ -735,6 +752,14 @@ impl Bench {
         let trace = robot.trace();
         robot.stop()?;
         let wall_s = wall0.elapsed().as_secs_f64();
+        let recording = match recorder {
+            Some(r) if !interrupted => Some(r.finish(check.on_plate).await?),
+            Some(r) => {
+                r.abandon().await;
+                None
+            }
+            None => None,
+        };
         // Lock-stepped, every answer is in: the hook runs before its reply is sent. Real time,
         // a reply still in flight is left out, and one from an earlier episode (stamped before
         // this sim's start) is dropped.
@@ -767,6 +792,7 @@ impl Bench {
             wall_s,
             sim_start_ns,
             replies,
+            recording,
         })
     }
 
@@ -783,6 +809,88 @@ impl Bench {
         }
         self.link.close().await?;
         Ok(())
+    }
+}
+
+/// One episode's recorder ([`EpisodeSpec::record`]): a [`kubi_record::Recorder`] on the
+/// bench's session for the job's robot, in a folder of its own beside the wanted file (the
+/// recorder names its files by time), renamed to the wanted path when it closes.
+struct TrialRecorder {
+    recorder: kubi_record::Recorder,
+    events: flume::Receiver<kubi_record::RecorderEvent>,
+    folder: PathBuf,
+    path: PathBuf,
+}
+
+impl TrialRecorder {
+    async fn start(
+        link: &Link,
+        config: &RobotConfig,
+        path: &std::path::Path,
+        info: kubi_protocol::messages::EpisodeInfo,
+    ) -> Result<TrialRecorder> {
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let folder = path.with_file_name(format!(".{name}.recording"));
+        // A folder a killed run left behind holds nothing anyone asked for.
+        if folder.exists() {
+            std::fs::remove_dir_all(&folder)
+                .with_context(|| format!("removing {}", folder.display()))?;
+        }
+        let mut rcfg = kubi_record::RecorderConfig::new(&config.robot, &folder);
+        rcfg.listen_for_control = false;
+        let recorder = kubi_record::Recorder::start(link, rcfg.with_model(config.model)).await?;
+        let events = recorder.events();
+        recorder.start_episode(info)?;
+        Ok(TrialRecorder {
+            recorder,
+            events,
+            folder,
+            path: path.to_owned(),
+        })
+    }
+
+    /// Close the episode with the task's outcome, move its file to the wanted path and stop.
+    async fn finish(self, on_plate: bool) -> Result<kubi_record::EpisodeSummary> {
+        use kubi_protocol::messages::Outcome;
+        self.recorder.stop_episode(if on_plate {
+            Outcome::Success
+        } else {
+            Outcome::Failure
+        })?;
+        let TrialRecorder {
+            recorder,
+            events,
+            folder,
+            path,
+        } = self;
+        tokio::task::spawn_blocking(move || -> Result<kubi_record::EpisodeSummary> {
+            let mut summary = crate::collect::wait_finished(&events, Duration::from_secs(10))
+                .with_context(|| format!("the recorder of {} did not close", path.display()))?;
+            recorder.finish().context("closing the recorder")?;
+            std::fs::rename(&summary.path, &path).with_context(|| {
+                format!("renaming {} to {}", summary.path.display(), path.display())
+            })?;
+            summary.path = path;
+            std::fs::remove_dir(&folder)
+                .with_context(|| format!("removing {}", folder.display()))?;
+            Ok(summary)
+        })
+        .await?
+    }
+
+    /// An interrupted episode: stop the recorder, keep nothing.
+    async fn abandon(self) {
+        let TrialRecorder {
+            recorder, folder, ..
+        } = self;
+        let _ = tokio::task::spawn_blocking(move || {
+            let _ = recorder.finish();
+            let _ = std::fs::remove_dir_all(&folder);
+        })
+        .await;
     }
 }
 

@@ -329,7 +329,8 @@ async fn the_oracle_policy_succeeds_through_the_executor_in_and_out_of_view() {
     let _shared = REAL_TIME.read().await;
     let dir = std::env::temp_dir().join(format!("kubi-oracle-{}", std::process::id()));
     let config = config(&dir, "oracle-test");
-    let args = oracle_on_20_and_2(&config, 20, &[]);
+    let out = dir.join("results");
+    let args = oracle_on_20_and_2(&config, 20, &["--out", &out.to_string_lossy()]);
     let out_of_view = kubi_robot_model::scene::out_of_view(&kubi_robot_model::scene::NECK_REST);
     assert!(!out_of_view.contains(&20) && out_of_view.contains(&2));
     let report = kubi::eval::eval(&args, &Stop::new(), |_| {}, &mut |_, _| {})
@@ -346,6 +347,10 @@ async fn the_oracle_policy_succeeds_through_the_executor_in_and_out_of_view() {
     }
     let s = report.summary();
     assert_eq!((s.in_view, s.out_of_view), ((1, 1), (1, 1)));
+    // Successes keep no recording under the default `--record failures`.
+    assert!(report.records.iter().all(|r| r.recording.is_none()));
+    let kept: Vec<_> = std::fs::read_dir(out.join("recordings")).unwrap().collect();
+    assert!(kept.is_empty(), "{kept:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -405,6 +410,35 @@ async fn eval_writes_the_predicted_and_true_gaze_while_the_apple_rests() {
     let gaze_path = gaze_path.unwrap();
     assert_eq!(gaze_path, out.join("gaze.jsonl"));
     let record = first.records[0].clone();
+    // The random models fail, and a failure keeps its recording (the default `--record
+    // failures`): every frame and state the robot published, read back, closed as a failure.
+    assert_ne!(record.class, Class::Success);
+    let rel = record
+        .recording
+        .clone()
+        .expect("a failed trial keeps its MCAP");
+    assert!(
+        rel.starts_with("recordings/deterministic-") && rel.ends_with("-g38-s1001-t0.mcap"),
+        "{rel}"
+    );
+    let (mut frames, mut states) = (0u64, 0u64);
+    let reader = kubi_record::EpisodeReader::open(&out.join(&rel)).unwrap();
+    reader
+        .messages(|m, _| match m {
+            kubi_record::Recorded::Frame(..) => frames += 1,
+            kubi_record::Recorded::State(..) => states += 1,
+            _ => {}
+        })
+        .unwrap();
+    assert_eq!(frames, record.counters.frames_published, "{record:?}");
+    assert_eq!(states, record.counters.states_published, "{record:?}");
+    assert!(frames >= 55, "{frames} frames in 2 s");
+    let meta = reader.metadata().unwrap();
+    assert_eq!(meta["kubi.episode_end"]["outcome"], "failure");
+    assert!(meta["kubi.episode"]["notes"].contains("kubi eval trial"));
+    // Nothing else is left in the folder (the recorder's own folder is gone).
+    let left: Vec<_> = std::fs::read_dir(out.join("recordings")).unwrap().collect();
+    assert_eq!(left.len(), 1, "{left:?}");
     let text = std::fs::read_to_string(&gaze_path).unwrap();
     let lines: Vec<GazeLine> = text
         .lines()

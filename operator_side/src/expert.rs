@@ -79,6 +79,12 @@ pub struct ExpertConfig {
     /// neck cannot search, and the expert acts on the apple it knows (a no-neck data set leaves
     /// out the episodes whose apple the camera never shows, the paper's rule).
     pub search_rad_s: f64,
+    /// The operator's reaction time (s): how long after the first camera frame is on display
+    /// the scripted operator ([`ScriptedOperator`]) starts to move. Until a frame is shown and
+    /// for this long after, head and arm stay at the robot's rest pose, as a person's would
+    /// (no one acts before seeing). [`Expert`] itself starts at once; only the teleoperation
+    /// driver waits.
+    pub reaction_s: f64,
     pub seed: u64,
 }
 
@@ -86,6 +92,13 @@ pub struct ExpertConfig {
 /// first 0.3 s (≈0.5–1 rad/s), slow enough that the frames of the search show the apple's
 /// first sliver before the head overshoots it.
 pub const SEARCH_RAD_S: f64 = 0.6;
+
+/// The default reaction time of the scripted operator (s): a person's simple visual reaction
+/// time is 0.2–0.3 s. Before session 12 there was none, and the scripted operator started
+/// before the camera's first frame reached the display (0.16–1.42 s, median 0.5 s, after its
+/// first command in `out/exp9`): no recorded frame showed the robot at its rest pose, the
+/// state every evaluation starts from (issue #12, docs/experiment.md "Session 12").
+pub const REACTION_S: f64 = 0.25;
 
 /// A smooth random offset on the tool's target: per axis, white noise through two first-order
 /// low-passes of time constant `tau_s`, with stationary standard deviation `sigma_m`. Zero
@@ -130,6 +143,7 @@ impl Default for ExpertConfig {
             pace: 1.0,
             perturb: Perturbation::NONE,
             search_rad_s: SEARCH_RAD_S,
+            reaction_s: REACTION_S,
             seed: 1,
         }
     }
@@ -473,6 +487,9 @@ struct Driver {
     expert: Expert,
     apple: Box<dyn Fn() -> Vector3<f64> + Send>,
     last_ns: Option<u64>,
+    /// When the first camera frame was on display (the eye tracker saw a view): the operator
+    /// moves from `reaction_s` after it.
+    first_view_ns: Option<u64>,
     out: Option<ExpertOutput>,
     error: Option<ExpertError>,
     eyes: FixationEyes,
@@ -496,6 +513,7 @@ impl ScriptedOperator {
                 expert,
                 apple,
                 last_ns: None,
+                first_view_ns: None,
                 out: None,
                 error: None,
                 eyes,
@@ -537,7 +555,29 @@ impl ScriptedOperator {
 }
 
 impl Driver {
+    /// Whether the operator has seen the view for its reaction time at `now_ns`.
+    fn reacting(&self, now_ns: u64) -> bool {
+        let reaction_ns = (self.expert.cfg.reaction_s.max(0.0) * 1e9) as u64;
+        self.first_view_ns
+            .is_none_or(|t| now_ns < t.saturating_add(reaction_ns))
+    }
+
     fn advance(&mut self, now_ns: u64) -> Option<ExpertOutput> {
+        if self.reacting(now_ns) {
+            // Not yet seen (or just seen): the head and arm stay where they are (a step of 0 s
+            // moves nothing), and the task's time starts when the reaction ends.
+            self.last_ns = Some(now_ns);
+            if self.out.is_none() && self.error.is_none() {
+                match self.expert.step(0.0, (self.apple)()) {
+                    Ok(o) => {
+                        self.out = Some(o);
+                        self.eyes.target = Some(o.fixation);
+                    }
+                    Err(e) => self.error = Some(e),
+                }
+            }
+            return self.out;
+        }
         let dt = match self.last_ns {
             Some(t) if now_ns > t => (now_ns - t) as f64 / 1e9,
             Some(_) => return self.out,
@@ -579,7 +619,11 @@ impl EyeTracker for ExpertEyes {
         head: &HeadSample,
         view: Option<&DisplayedFrame>,
     ) -> Result<EyeSample, TrackingError> {
-        self.0.lock().eyes.eyes(now_ns, head, view)
+        let mut d = self.0.lock();
+        if view.is_some() && d.first_view_ns.is_none() {
+            d.first_view_ns = Some(now_ns);
+        }
+        d.eyes.eyes(now_ns, head, view)
     }
 }
 
@@ -902,5 +946,48 @@ mod tests {
         assert_eq!(h.pose, o.head);
         assert_eq!(a.joints, o.arm_joints);
         assert_eq!(op.phase(), Phase::Look);
+    }
+
+    #[test]
+    fn the_scripted_operator_moves_only_a_reaction_time_after_it_first_sees_the_view() {
+        // Grid 20 is in view at rest: the expert turns its head to it at once when it moves.
+        let apple = scene::GRID[20].apple_centre();
+        let cfg = ExpertConfig::default();
+        assert_eq!(cfg.reaction_s, REACTION_S);
+        let e = Expert::new(cfg, &RobotModel::desk(), scene::HOME_Q);
+        let op = ScriptedOperator::new(e, EyeRig::default(), Box::new(move || apple));
+        let (mut head, mut eyes, mut arm) = (op.head_tracker(), op.eye_tracker(), op.leader());
+        let ms = |t: u64| 1_000 + t * 1_000_000;
+        let rest = head.head(ms(0)).unwrap();
+        let rest_q = arm.read(ms(0)).unwrap().joints;
+        // No frame on display for a whole second: nothing moves, whatever the clock says.
+        for t in (20..=1000).step_by(20) {
+            let h = head.head(ms(t)).unwrap();
+            assert!(eyes.eyes(ms(t), &h, None).is_ok());
+            assert_eq!(h.pose, rest.pose, "moved at {t} ms before seeing anything");
+            assert_eq!(arm.read(ms(t)).unwrap().joints, rest_q);
+        }
+        // The first frame is shown at 1000 ms: still at rest for the reaction time.
+        let v = crate::tracking::tests::view(scene::NECK_REST, &rest.pose);
+        let h = head.head(ms(1000)).unwrap();
+        assert!(eyes.eyes(ms(1000), &h, Some(&v)).unwrap().stamp_ns == ms(1000));
+        let reaction_ms = (REACTION_S * 1e3) as u64;
+        for t in (1020..1000 + reaction_ms).step_by(20) {
+            assert_eq!(head.head(ms(t)).unwrap().pose, rest.pose, "moved at {t} ms");
+        }
+        // Then the head turns, from where it rested, by a small first step (no jump: the
+        // task's clock starts at the end of the reaction, not at the first call).
+        let mut moved = None;
+        for t in (1000 + reaction_ms..1000 + reaction_ms + 200).step_by(20) {
+            let p = head.head(ms(t)).unwrap().pose;
+            if p != rest.pose {
+                moved = Some((t, op.output().unwrap().neck));
+                break;
+            }
+        }
+        let (t, neck) = moved.expect("the head never turned after the reaction time");
+        assert!(t <= 1000 + reaction_ms + 20, "turned only at {t} ms");
+        let step = (neck.yaw - scene::NECK_REST.yaw).hypot(neck.pitch - scene::NECK_REST.pitch);
+        assert!(step > 0.0 && step < 0.05, "first head step {step} rad");
     }
 }

@@ -304,13 +304,14 @@ impl EyeTracker for FixationEyes {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::projection::{ViewMode, plane_for};
     use kubi_protocol::camera::Intrinsics;
     use kubi_robot_model::scene;
 
-    fn view(neck: NeckPose, head: &HeadPose) -> DisplayedFrame {
+    /// A displayed 1280×720 frame captured at `neck`, its planes drawn for `head`.
+    pub(crate) fn view(neck: NeckPose, head: &HeadPose) -> DisplayedFrame {
         let image = ImageModel {
             width: 1280,
             height: 720,

@@ -76,6 +76,10 @@ pub struct TrialRecord {
     pub robot: String,
     /// `kubi::software_version()`: the build and its git commit.
     pub software: String,
+    /// The trial's MCAP recording, relative to `--out DIR` (`kubi eval --record`); absent where
+    /// none was kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recording: Option<String>,
 }
 
 /// What identifies a trial across runs: a rerun skips the trials whose key is in the file.
@@ -214,6 +218,7 @@ pub(crate) mod tests {
             wall_s: 3.5,
             robot: "eval".into(),
             software: crate::software_version(),
+            recording: None,
         }
     }
 

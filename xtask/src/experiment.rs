@@ -62,6 +62,14 @@ const VARIED_EXPERT: &[&str] = &[
     // to apples beyond the view, turned the wrong way (docs/experiment.md, session 9).
     "--search-rad-s",
     "0.6",
+    // The operator's reaction time after the first frame on display, 0.1–0.4 s (the default
+    // of `kubi collect` is 0.25 s; varied here): before session 12 the scripted operator moved
+    // before any frame was shown, so no episode's first frame showed the robot at rest, the
+    // state every trial starts from (docs/experiment.md, session 12).
+    "--reaction-s",
+    "0.25",
+    "--vary-reaction",
+    "0.6",
     // No head offset (`--perturb-head-rad`): session 6's run B with it did worse than run A
     // without (docs/experiment.md); it stays an option of `kubi collect`.
 ];

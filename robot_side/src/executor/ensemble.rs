@@ -17,6 +17,10 @@
 //! covering chunks from the oldest observation to the newest gives the same value the queue
 //! would hold when chunks arrive in observation order, and the right one when they do not.
 //!
+//! [`Blend::Sync`] is synchronous execution, issue #13's other comparison: the executor holds
+//! one chunk at a time (re-based to the step it is filed at, cut to [`SYNC_HORIZON`] entries)
+//! and asks again only once it has run out; the ensemble then only looks up that chunk.
+//!
 //! Must not: keep time, do I/O, or know what the actions mean.
 
 use std::collections::VecDeque;
@@ -54,7 +58,17 @@ pub enum Blend {
     /// LeRobot's merge: the covering chunks folded oldest to newest, `a ← old·a + (1 − old)·new`
     /// (`window` ignored: the fold already forgets old chunks geometrically).
     Merge { old: f32 },
+    /// Synchronous execution (the robot waits): one chunk at a time, its first
+    /// [`SYNC_HORIZON`] entries run from the step it is filed at, then the next observation
+    /// goes out and the robot holds until its reply is filed (the chunk executor does the
+    /// asking and the re-basing; here a step is covered by that one chunk).
+    Sync,
 }
+
+/// Entries of a chunk synchronous execution runs before it asks again: the neck chunk's length
+/// (10 steps, 333 ms), so both chunks cover every step they run and the neck re-observes as
+/// often as its model predicts.
+pub const SYNC_HORIZON: usize = 10;
 
 impl Blend {
     /// LeRobot async inference's default `weighted_average`: 0.3 queued, 0.7 new.
@@ -65,6 +79,7 @@ impl Blend {
         match self {
             Blend::Ensemble => "ensemble",
             Blend::Merge { .. } => "lerobot-merge",
+            Blend::Sync => "sync",
         }
     }
 
@@ -73,6 +88,7 @@ impl Blend {
         match name {
             "ensemble" => Some(Blend::Ensemble),
             "lerobot-merge" => Some(Blend::LEROBOT),
+            "sync" => Some(Blend::Sync),
             _ => None,
         }
     }

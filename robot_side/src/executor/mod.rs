@@ -36,6 +36,12 @@
 //!   be at its chunk's end) is then the target, for at most
 //!   [`ExecutorConfig::neck_endpoint_steps`] steps past it (docs/design/latency-tolerant-execution.md §9).
 //!
+//! - **synchronous execution** ([`ensemble::Blend::Sync`], issue #13's comparison, not the
+//!   default): one query at a time, sent only once the chunk in hand has run out; its reply is
+//!   re-based to the step it is filed at (the robot held still meanwhile, so the chunk's first
+//!   entry is still the next action) and cut to [`ensemble::SYNC_HORIZON`] entries; the steps
+//!   between are holds (gaps), as a robot that waits for its server has.
+//!
 //! Must not: send anything to hardware (every target goes through `Safety::command`), load
 //! models, or keep time of its own.
 
@@ -328,6 +334,10 @@ impl ChunkExecutor {
     /// [`ChunkExecutor::sent`]).
     pub fn want_query(&self, step: u64) -> bool {
         let out = self.in_flight.len();
+        if self.cfg.blend == ensemble::Blend::Sync {
+            // One at a time, once the chunk in hand has run out (this step was its last).
+            return out == 0 && self.arm.last_covered_step().is_none_or(|h| step >= h);
+        }
         if out >= self.cfg.ask.max_in_flight.max(1) {
             return false;
         }
@@ -406,6 +416,9 @@ impl ChunkExecutor {
         );
         self.last_reply_ns = self.last_reply_ns.max(now_ns);
         self.stalled = false;
+        if self.cfg.blend == ensemble::Blend::Sync {
+            return self.file_sync(reply, obs_neck, first_step);
+        }
         let end = s + reply.arm_chunk.len().max(reply.neck_chunk.len()) as u64;
         if self.last_executed.is_some_and(|e| end <= e) {
             self.stats.replies_stale += 1;
@@ -420,6 +433,29 @@ impl ChunkExecutor {
                 self.neck_end = Some((s, s + targets.len() as u64, last));
             }
             self.neck.insert(s, targets);
+        }
+        self.stats.replies += 1;
+        Filed::Filed
+    }
+
+    /// Synchronous execution: the reply replaces the chunk in hand, its entry 0 the action
+    /// for `first_step` (the robot held still while it was out), cut to
+    /// [`ensemble::SYNC_HORIZON`] entries.
+    fn file_sync(&mut self, reply: &PolicyOutput, obs_neck: NeckPose, first_step: u64) -> Filed {
+        let base = first_step.saturating_sub(1);
+        let h = ensemble::SYNC_HORIZON;
+        self.arm.clear();
+        self.neck.clear();
+        self.neck_end = None;
+        self.arm
+            .insert(base, reply.arm_chunk.iter().take(h).copied().collect());
+        if !reply.neck_chunk.is_empty() {
+            let targets = integrate_neck(obs_neck, &reply.neck_chunk);
+            let targets: Vec<[f32; 2]> = targets.into_iter().take(h).collect();
+            if let Some(&last) = targets.last() {
+                self.neck_end = Some((base, base + targets.len() as u64, last));
+            }
+            self.neck.insert(base, targets);
         }
         self.stats.replies += 1;
         Filed::Filed
@@ -605,6 +641,78 @@ mod tests {
         );
         // Step 1: only obs 0 covers it.
         assert!((arm_x(ex2.step(1, 30, &[0.0; 6], &fake_ik)).unwrap() - 1.0).abs() < 1e-6);
+    }
+
+    /// The agent's loop in lockstep with replies `delay` steps late: per step, file what is
+    /// due, execute, then ask if the executor wants to. Entry `i` of the reply to step `p` is
+    /// `p * 100 + i` in x, so each executed value says which reply and entry it came from.
+    fn run_loop(cfg: ExecutorConfig, delay: u64, steps: u64) -> (Vec<Option<f64>>, Vec<u64>) {
+        let mut ex = ChunkExecutor::new(cfg, 0);
+        let (mut asked, mut out, mut pending) = (Vec::new(), Vec::new(), Vec::new());
+        for t in 0..steps {
+            let due: Vec<u64> = pending.iter().copied().filter(|&p| t > p + delay).collect();
+            pending.retain(|&p| t <= p + delay);
+            for p in due {
+                let arm = (0..50).map(|i| pose((p * 100 + i) as f32, 0.0)).collect();
+                let neck = vec![[0.01, 0.0]; 10];
+                ex.insert(&reply(p, arm, neck), NeckPose::default(), t, t * FRAME);
+            }
+            out.push(arm_x(ex.step(t, t * FRAME, &[0.0; 6], &fake_ik)));
+            if ex.want_query(t) {
+                ex.sent(t, t * FRAME);
+                asked.push(t);
+                pending.push(t);
+            }
+        }
+        (out, asked)
+    }
+
+    #[test]
+    fn synchronous_execution_runs_one_chunk_from_its_filing_then_waits_for_the_next() {
+        let sync = ExecutorConfig {
+            blend: ensemble::Blend::Sync,
+            ..ExecutorConfig::default()
+        };
+        let h = ensemble::SYNC_HORIZON as u64;
+        // No latency: a query every `h` steps, every step covered, each chunk from entry 0.
+        let (out, asked) = run_loop(sync, 0, 1 + 3 * h);
+        assert_eq!(asked, vec![0, h, 2 * h, 3 * h]);
+        assert_eq!(out[0], None, "before the first reply");
+        for t in 1..=3 * h {
+            let p = (t - 1) / h * h;
+            assert_eq!(
+                out[t as usize],
+                Some((p * 100 + (t - 1 - p)) as f64),
+                "step {t}"
+            );
+        }
+        // 4 steps late: the robot holds 4 steps per cycle, then runs the chunk from entry 0
+        // (re-based to the step it was filed at), never an entry twice or out of order.
+        let k = 4;
+        let (out, asked) = run_loop(sync, k, 3 * (h + k) + 1);
+        let cycle = h + k;
+        assert_eq!(asked, vec![0, cycle, 2 * cycle, 3 * cycle]);
+        for (t, x) in out.iter().enumerate() {
+            let t = t as u64;
+            let in_cycle = t % cycle;
+            let p = t / cycle * cycle;
+            match in_cycle {
+                // Steps 1..=k of a cycle: the query is out, nothing covers the step.
+                c if (1..=k).contains(&c) => assert_eq!(*x, None, "step {t}"),
+                // Then entry 0, 1, … of the reply to the cycle's first step.
+                c if c > k => assert_eq!(*x, Some((p * 100 + (c - k - 1)) as f64), "step {t}"),
+                // The cycle's first step runs the previous chunk's last entry.
+                _ if t > 0 => {
+                    assert_eq!(*x, Some(((p - cycle) * 100 + h - 1) as f64), "step {t}")
+                }
+                _ => assert_eq!(*x, None),
+            }
+        }
+        // The ensemble, by contrast, keeps asking ahead and never leaves a step uncovered
+        // after the first reply.
+        let (out, asked) = run_loop(ExecutorConfig::default(), k, 3 * (h + k) + 1);
+        assert!(out[(k + 1) as usize..].iter().all(Option::is_some));
+        assert!(asked.len() > 4);
     }
 
     #[test]
