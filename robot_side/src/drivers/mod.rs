@@ -5,15 +5,20 @@
 //! - [`dynamixel_neck`]: the neck on two Dynamixel X-series servos, Protocol 2.0 (built; tested
 //!   on the simulated servo bus only, never run on real servos).
 //!
+//! - [`uvc`]: the UVC stereo camera's frame path without the device — the side-by-side YUYV
+//!   split into two RGB eyes, the ZED factory calibration file, V4L2 stamps onto the robot's
+//!   clock (built; tested on frames the tests make; the V4L2 capture itself is not built).
+//!
 //! - [`check`]: `kubi robot check`, a look at each device `robot.toml` names, moving nothing.
 //!
-//! Not built yet (issue #14): the UVC stereo camera, the gripper, and running the agent on the
-//! backends `robot.toml` names (`kubi robot` runs only the simulated robot).
+//! Not built yet (issue #14): the UVC camera's V4L2 capture, the gripper, and running the agent
+//! on the backends `robot.toml` names (`kubi robot` runs only the simulated robot).
 //!
 //! Must not: limit motion (the safety layer does), or be reached but through the traits.
 
 pub mod dynamixel_neck;
 pub mod ur;
+pub mod uvc;
 
 use crate::config::{ArmBackend, NeckBackend, RobotConfig};
 
