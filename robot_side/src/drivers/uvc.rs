@@ -63,7 +63,7 @@ impl SideBySide {
     }
 
     fn check(&self) -> Result<(), FrameError> {
-        if self.width == 0 || self.height == 0 || self.width % 4 != 0 {
+        if self.width == 0 || self.height == 0 || !self.width.is_multiple_of(4) {
             return Err(FrameError::BadSize {
                 width: self.width,
                 height: self.height,
@@ -427,8 +427,8 @@ mod tests {
                 for x in 0..1280 {
                     let want = pattern(e, x, y);
                     let at = (y as usize * 1280 + x as usize) * 3;
-                    for c in 0..3 {
-                        worst = worst.max((i32::from(img.data[at + c]) - i32::from(want[c])).abs());
+                    for (got, want) in img.data[at..at + 3].iter().zip(want) {
+                        worst = worst.max((i32::from(*got) - i32::from(want)).abs());
                     }
                 }
             }
