@@ -600,47 +600,39 @@ mod tests {
             assert_eq!((e.pace, e.head_lag_s), (base.pace, base.head_lag_s));
             assert_eq!(e.perturb.sigma_m, 0.0);
         }
-        let varied = args(&[
+        const VARIED: [&str; 6] = [
             "--vary-pace",
             "0.2",
             "--vary-head-lag",
             "0.3",
             "--perturb-m",
             "0.01",
-        ]);
+        ];
+        let varied = args(&VARIED);
         let e: Vec<ExpertConfig> = (0..40).map(|k| varied.expert_for(k)).collect();
         assert!(e.iter().all(|c| (0.8..1.2).contains(&c.pace)));
         assert!(e.iter().all(|c| (0.21..0.39).contains(&c.head_lag_s)));
         assert!(e.iter().all(|c| c.perturb.sigma_m == 0.01));
-        let spread = |f: fn(&ExpertConfig) -> f64| {
-            let v: Vec<f64> = e.iter().map(f).collect();
+        let spread = |v: &[ExpertConfig], f: fn(&ExpertConfig) -> f64| {
+            let v: Vec<f64> = v.iter().map(f).collect();
             v.iter().cloned().fold(f64::MIN, f64::max) - v.iter().cloned().fold(f64::MAX, f64::min)
         };
-        assert!(spread(|c| c.pace) > 0.2 && spread(|c| c.head_lag_s) > 0.1);
+        assert!(spread(&e, |c| c.pace) > 0.2 && spread(&e, |c| c.head_lag_s) > 0.1);
         assert!(
             e.iter()
                 .all(|c| c.reaction_s == kubi_operator::expert::REACTION_S)
         );
         // A varied reaction time changes nothing else of an episode's expert.
-        let reacting = args(&[
-            "--vary-pace",
-            "0.2",
-            "--vary-head-lag",
-            "0.3",
-            "--perturb-m",
-            "0.01",
-            "--reaction-s",
-            "0.3",
-            "--vary-reaction",
-            "0.5",
-        ]);
+        let reacting = args(
+            &[
+                &VARIED[..],
+                &["--reaction-s", "0.3", "--vary-reaction", "0.5"],
+            ]
+            .concat(),
+        );
         let r: Vec<ExpertConfig> = (0..40).map(|k| reacting.expert_for(k)).collect();
         assert!(r.iter().all(|c| (0.15..0.45).contains(&c.reaction_s)));
-        let spread_r = |v: &[ExpertConfig]| {
-            let x: Vec<f64> = v.iter().map(|c| c.reaction_s).collect();
-            x.iter().cloned().fold(f64::MIN, f64::max) - x.iter().cloned().fold(f64::MAX, f64::min)
-        };
-        assert!(spread_r(&r) > 0.15);
+        assert!(spread(&r, |c| c.reaction_s) > 0.15);
         for (a, b) in e.iter().zip(&r) {
             assert_eq!(
                 (a.pace, a.head_lag_s, a.seed),
@@ -648,18 +640,7 @@ mod tests {
             );
         }
         // The same seed and episode: the same expert, in every run.
-        assert_eq!(
-            varied.expert_for(7),
-            args(&[
-                "--vary-pace",
-                "0.2",
-                "--vary-head-lag",
-                "0.3",
-                "--perturb-m",
-                "0.01"
-            ])
-            .expert_for(7)
-        );
+        assert_eq!(varied.expert_for(7), args(&VARIED).expert_for(7));
         // Out-of-range options are refused before anything runs.
         for bad in [
             ["--vary-pace", "0.95"],
