@@ -8,9 +8,9 @@
 //! to preprocessing, geometry, crops, the ensemble, the IK or the executor that breaks the
 //! learned policy fails here. Deterministic: the same commit gives the same outcomes.
 //!
-//! The committed model (session 10: session 9's model with its gaze nets fine-tuned under
-//! translation augmentation; docs/experiment.md) succeeds on all four. About a minute and a half
-//! on two cores.
+//! The committed model (session 12: session 10's gaze and neck nets beside an ACT trained on
+//! demonstrations that start at rest; docs/experiment.md) succeeds on all four, as session 10's
+//! did. About a minute and a half on two cores.
 
 use std::path::PathBuf;
 
