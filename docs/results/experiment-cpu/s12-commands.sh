@@ -30,7 +30,12 @@ $EV --models out/exp12/act_D/onnx --seeds 1001 --trials 1 --out out/exp12/eval/a
 $EV --models out/exp12/act_D/onnx --seeds 1002 --trials 1 --out out/exp12/eval/act_D-table1
 $EV --models out/exp12/act_D/onnx --seeds 1001,1002 --trials 2 --out out/exp12/eval/act_D-table1
 
-# Issue #13, synchronous execution on session 11's latency setup (cpu/s10_neck):
+# The evaluation binary reproduces cpu/s10_neck's Table I lines (grid 2, 20), field for field:
+kubi eval --sim --models models/trained/cpu/s10_neck --policy neck --mode deterministic --seconds 25 \
+  --positions 2,20 --seeds 1001 --trials 1 --jobs 2 --config out/exp10/regression.toml --record none \
+  --out out/exp12/eval/s10-same-binary
+
+# Issue #13 (queued, not run in session 12), synchronous execution on session 11's latency setup (cpu/s10_neck):
 # -> s12-latency-k<K>-sync-trials.jsonl
 for k in 0 6 12 3; do
   kubi eval --sim --models models/trained/cpu/s10_neck --policy neck --mode deterministic --seconds 25 \
