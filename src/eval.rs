@@ -89,7 +89,7 @@ pub struct EvalArgs {
     /// Which trials keep their MCAP recording (the robot's stereo frames, state, mode and
     /// `/tf`, as `kubi record` writes; open it in Foxglove) in `--out DIR/recordings/`, named
     /// in the trial's line (`recording`): `failures` (the default: a failure can be opened;
-    /// ~20 MB per 25 s trial at 448×252), `all`, or `none`. Needs `--out`.
+    /// ~12 MB per 25 s trial at 448×252), `all`, or `none`. Needs `--out`.
     #[arg(long, value_enum, default_value_t = Keep::Failures)]
     pub record: Keep,
 }
@@ -107,10 +107,7 @@ pub const RECORDINGS: &str = "recordings";
 
 /// A trial's recording, relative to `--out DIR`.
 pub fn recording_name(p: &PlannedTrial, mode: Mode, hash: &str) -> String {
-    let mode = match mode {
-        Mode::Deterministic => "deterministic",
-        Mode::Deployed => "deployed",
-    };
+    let mode = mode.name();
     let hash: String = hash
         .chars()
         .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })

@@ -9,13 +9,9 @@ use std::time::Instant;
 use kubi_robot::hardware::StereoCamera;
 use kubi_robot::sim::{Sim, SimCamera, SimCameraConfig, SimRobot, SimSetup};
 
-fn median_ms(mut v: Vec<f64>) -> (f64, f64) {
-    v.sort_by(f64::total_cmp);
-    (
-        v[v.len() / 2],
-        v[((v.len() - 1) as f64 * 0.99).round() as usize],
-    )
-}
+#[path = "common/mod.rs"]
+mod common;
+use common::p50_p99;
 
 fn main() {
     let sim = Sim::load(0).unwrap();
@@ -26,7 +22,7 @@ fn main() {
         sim.world().step_for(0.002);
         steps.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    let (p50, p99) = median_ms(steps);
+    let (p50, p99) = p50_p99(steps);
     println!("| what | p50 (ms) | p99 (ms) |");
     println!("|---|---|---|");
     println!("| physics step (2 ms of sim time) | {p50:.3} | {p99:.3} |");
@@ -51,7 +47,7 @@ fn main() {
             cam.capture().unwrap();
             t_ms.push(t.elapsed().as_secs_f64() * 1e3);
         }
-        let (p50, p99) = median_ms(t_ms);
+        let (p50, p99) = p50_p99(t_ms);
         println!("| stereo capture {w}×{h} (2 eyes) | {p50:.1} | {p99:.1} |");
     }
     drop(sim);
@@ -99,7 +95,7 @@ fn loop_jitter(w: u32, h: u32) {
         let frames = handle.stats().frames_published.load(std::sync::atomic::Ordering::Relaxed);
         handle.stop().unwrap();
         let period = |f: &dyn Fn(&kubi_link::Received<RobotState>) -> u64| {
-            median_ms(got.windows(2).map(|p| (f(&p[1]) as f64 - f(&p[0]) as f64) / 1e6).collect())
+            p50_p99(got.windows(2).map(|p| (f(&p[1]) as f64 - f(&p[0]) as f64) / 1e6).collect())
         };
         let (s50, s99) = period(&|r| r.header.sent_ns);
         let (r50, r99) = period(&|r| r.recv_ns);

@@ -13,13 +13,9 @@ use std::time::Instant;
 use kubi_protocol::jpeg::{DEFAULT_QUALITY, JpegCodec};
 use kubi_robot::drivers::uvc::SideBySide;
 
-fn p50_p99(mut v: Vec<f64>) -> (f64, f64) {
-    v.sort_by(f64::total_cmp);
-    (
-        v[v.len() / 2],
-        v[((v.len() - 1) as f64 * 0.99).round() as usize],
-    )
-}
+#[path = "common/mod.rs"]
+mod common;
+use common::p50_p99;
 
 fn main() {
     let f = SideBySide::ZED_MINI_HD;

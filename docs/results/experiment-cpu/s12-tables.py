@@ -65,9 +65,22 @@ def main():
     up = sum(1 for k in keys if k in ob and ok(nb[k]) and not ok(ob[k]))
     down = sum(1 for k in keys if k in ob and ok(ob[k]) and not ok(nb[k]))
     print(f"  against cpu/s10_neck: {up} up, {down} down")
+    same = load("s12-s10-neck-same-binary-trials.jsonl")
+    skip = {"wall_s", "robot", "software", "recording"}
+    ident = [all(t.get(k) == ob[(t["position"], t["seed"], t["trial"])].get(k) for k in t if k not in skip)
+             for t in same]
+    print(f"  this session's binary on cpu/s10_neck, {len(same)} trials: {sum(ident)} identical to its Table I lines")
     walls = sorted(t["wall_s"] for t in new)
     if walls:
         print(f"  wall per trial (2 at once): median {walls[len(walls) // 2]:.1f} s")
+    for v in ("a", "b"):
+        for sess in ("s9", "s12"):
+            eps = load(f"{sess}-neck-{v}-collect-episodes.jsonl")
+            fr = sorted(e["frames"] for e in eps)
+            print(f"Collection {sess} neck_{v}: {sum(e['outcome'] == 'success' for e in eps)}/{len(eps)} expert "
+                  f"successes, median {fr[len(fr) // 2]} frames per episode")
+    seed1 = json.loads((HERE / "s12-act-seed1-metrics.json").read_text())
+    print(f"Second ACT seed (not evaluated): test ACT loss {seed1['test']['act_loss']:.4f}")
     for k in (0, 3, 6, 12):
         ts = load(f"s12-latency-k{k}-sync-trials.jsonl")
         if not ts:
