@@ -117,6 +117,7 @@ pub async fn run_policy(a: &DemoArgs) -> Result<PolicyDemoReport> {
             mode: Mode::Deterministic,
             shared_server: false,
             reply_delay_steps: 0,
+            inject: None,
         },
     )
     .await

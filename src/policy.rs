@@ -11,6 +11,7 @@
 //! episode returns) or print.
 
 use kubi_robot::executor::ensemble::Blend;
+use kubi_robot::executor::smoothness::Smoothness;
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex, PoisonError};
@@ -56,6 +57,18 @@ pub struct ServeArgs {
     /// that are waiting when the models become free share one run (1: no batching).
     #[arg(long, default_value_t = kubi_models::server::ServerOptions::default().max_batch)]
     pub max_batch: usize,
+    /// **Latency injection, for tests and benches only — never a robot's server**: hold each
+    /// reply back this many milliseconds after its answer is ready, as a WAN link would
+    /// (logged as a warning at start).
+    #[arg(long, default_value_t = 0.0, value_name = "MS")]
+    pub inject_latency_ms: f64,
+    /// With `--inject-latency-ms`: a further 0..MS per reply, uniform, from `--latency-seed`
+    /// and the observation's step.
+    #[arg(long, default_value_t = 0.0, value_name = "MS")]
+    pub inject_jitter_ms: f64,
+    /// The seed of `--inject-jitter-ms`.
+    #[arg(long, default_value_t = 0)]
+    pub latency_seed: u64,
     /// Stop after this many seconds.
     #[arg(long)]
     pub duration: Option<f64>,
@@ -90,9 +103,11 @@ pub struct RobotPolicyArgs {
     pub arm_window: usize,
     /// How overlapping chunks combine, arm and neck: `ensemble` (the paper's temporal
     /// ensemble), `lerobot-merge` (LeRobot async inference's `weighted_average`, 0.3 queued /
-    /// 0.7 new) or `sync` (synchronous execution: one chunk at a time, its first 10 entries
-    /// from the step it arrives, the robot holding while the next query is out). The last two
-    /// are issue #13's comparisons, not recommendations.
+    /// 0.7 new, with kubi's ask-ahead), `lerobot` (that merge with LeRobot's client's send
+    /// trigger: one observation out when half a chunk or less is queued) or `sync`
+    /// (synchronous execution: one chunk at a time, its first 10 entries from the step it
+    /// arrives, the robot holding while the next query is out). All but `ensemble` are issue
+    /// #13's comparisons, not recommendations.
     #[arg(long, default_value = "ensemble", value_parser = parse_blend)]
     pub blend: Blend,
     /// Per-eye camera size; must be the models' image size (default: the size in the
@@ -125,7 +140,8 @@ pub struct RunArgs {
 
 /// `--blend`: a [`Blend::name`].
 fn parse_blend(s: &str) -> Result<Blend, String> {
-    Blend::from_name(s).ok_or_else(|| format!("{s:?}: `ensemble`, `lerobot-merge` or `sync`"))
+    Blend::from_name(s)
+        .ok_or_else(|| format!("{s:?}: `ensemble`, `lerobot-merge`, `lerobot` or `sync`"))
 }
 
 /// `--arm-window`: 1 ..= the arm chunk's 50 entries.
@@ -182,6 +198,12 @@ pub async fn serve(
     if a.max_batch == 0 {
         bail!("--max-batch must be at least 1");
     }
+    let inject = kubi_models::server::InjectedLatency::from_ms(
+        a.inject_latency_ms,
+        a.inject_jitter_ms,
+        a.latency_seed,
+    )
+    .map_err(|e| anyhow::anyhow!("--inject-latency-ms/--inject-jitter-ms: {e}"))?;
     if let Some(d) = a.duration {
         crate::check_seconds("--duration", d)?;
     }
@@ -215,6 +237,7 @@ pub async fn serve(
         pipeline,
         kubi_models::server::ServerOptions {
             max_batch: a.max_batch,
+            inject,
         },
     )
     .await?;
@@ -302,6 +325,9 @@ pub struct BenchOptions {
     /// reply is filed this many camera frames after its observation
     /// (`PolicyClient::reply_delay_steps`). 0: at once, the real behaviour.
     pub reply_delay_steps: u32,
+    /// **Latency injection, for evaluation only** (`kubi eval --inject-latency-ms`): the
+    /// policy served in this process holds each reply back (deployed mode).
+    pub inject: Option<kubi_models::server::InjectedLatency>,
 }
 
 impl Default for BenchOptions {
@@ -312,6 +338,7 @@ impl Default for BenchOptions {
             mode: Mode::Deployed,
             shared_server: false,
             reply_delay_steps: 0,
+            inject: None,
         }
     }
 }
@@ -453,6 +480,8 @@ pub struct PolicyRun {
     pub motion: Motion,
     /// The agent's counters at the end (ticks, overruns, policy queries, replies, errors, …).
     pub counters: AgentCounters,
+    /// Policy mode's target steps at chunk switches and setpoint jerk, at the end.
+    pub smoothness: Smoothness,
     /// Why the last failed policy query failed, if one did.
     pub last_error: Option<String>,
     /// Stopped early by the caller's [`Stop`].
@@ -570,7 +599,10 @@ impl Bench {
                                 &link,
                                 &name,
                                 pipeline,
-                                kubi_models::server::ServerOptions { max_batch },
+                                kubi_models::server::ServerOptions {
+                                    max_batch,
+                                    inject: options.inject,
+                                },
                                 replies.get(k).map(reply_logger),
                             )
                             .await?,
@@ -785,6 +817,7 @@ impl Bench {
             check,
             motion,
             counters,
+            smoothness: stats.smoothness(),
             last_error: stats.last_policy_error(),
             interrupted,
             trace,

@@ -570,6 +570,7 @@ async fn oracle_neck_takes_the_neck_from_the_expert_and_the_arm_from_the_models(
                     mode: kubi::policy::Mode::Deterministic,
                     shared_server: false,
                     reply_delay_steps: 0,
+                    inject: None,
                 },
             )
             .await
@@ -638,8 +639,10 @@ async fn an_injected_reply_delay_is_recorded_and_shifts_coverage() {
     let _shared = REAL_TIME.read().await;
     let dir = tempfile::tempdir().unwrap();
     let config = config(dir.path(), "eval-delay");
-    let eval = |delay: &str, out: &str, mode: &str| {
+    let eval = |delay: &str, out: &str, mode: &str, blend: &str| {
         let words = [
+            "--blend",
+            blend,
             "--sim",
             "--oracle",
             "--policy",
@@ -672,8 +675,14 @@ async fn an_injected_reply_delay_is_recorded_and_shifts_coverage() {
     };
     let base = dir.path().join("k0").to_string_lossy().into_owned();
     let late = dir.path().join("k3").to_string_lossy().into_owned();
-    let r0 = eval("0", &base, "deterministic").await.unwrap().records;
-    let r3 = eval("3", &late, "deterministic").await.unwrap().records;
+    let r0 = eval("0", &base, "deterministic", "ensemble")
+        .await
+        .unwrap()
+        .records;
+    let r3 = eval("3", &late, "deterministic", "ensemble")
+        .await
+        .unwrap()
+        .records;
     assert_eq!((r0.len(), r3.len()), (1, 1));
     assert_eq!(r0[0].reply_delay_steps, None);
     assert_eq!(r3[0].reply_delay_steps, Some(3));
@@ -684,10 +693,34 @@ async fn an_injected_reply_delay_is_recorded_and_shifts_coverage() {
         r3[0].counters,
         r0[0].counters
     );
-    let e = eval("0", &late, "deterministic").await.unwrap_err();
+    let e = eval("0", &late, "deterministic", "ensemble")
+        .await
+        .unwrap_err();
     assert!(e.to_string().contains("--reply-delay-steps 3"), "{e}");
-    let e = eval("3", &base, "deployed").await.unwrap_err();
+    let e = eval("3", &base, "deployed", "ensemble").await.unwrap_err();
     assert!(e.to_string().contains("deterministic"), "{e}");
+
+    // Smoothness (issue #13): with the ensemble and no delay every commanding step files a new
+    // chunk, so every measured step is a switch; synchronous execution at 3 frames of delay
+    // switches once per 10-step chunk, and the oracle's reaching arm moves every step.
+    let sm = r0[0].smoothness.expect("the trial's smoothness");
+    assert!(sm.arm_steps > 20, "{sm:?}");
+    assert_eq!(sm.arm_switches, sm.arm_steps, "{sm:?}");
+    assert!(
+        sm.arm_target_step_max_rad > 0.0 && sm.arm_jerk_max > 0.0,
+        "{sm:?}"
+    );
+    let sync = dir.path().join("sync").to_string_lossy().into_owned();
+    let rs = eval("3", &sync, "deterministic", "sync")
+        .await
+        .unwrap()
+        .records;
+    assert_eq!(rs[0].blend.as_deref(), Some("sync"));
+    let ss = rs[0].smoothness.expect("the trial's smoothness");
+    assert!(
+        ss.arm_switches > 0 && ss.arm_switches * 8 <= ss.arm_steps,
+        "one switch per chunk: {ss:?}"
+    );
 }
 
 /// Issue #13: 400 ms of reply latency (12 frames, longer than the watchdog and than the 10-step
@@ -719,4 +752,62 @@ async fn the_oracle_succeeds_through_400_ms_of_reply_latency() {
         assert!(c.policy_queries < c.frames_published / 2, "{c:?}");
     }
     assert!(report.records.iter().any(|r| !r.in_view));
+}
+
+/// Issue #13, deployed mode: `--inject-latency-ms` holds every reply of the policy served here
+/// back, as a WAN would. The robot waits at rest until the first reply (at least 250 ms, 7
+/// frames), never stalls (a reply late by the injected latency is not a dead server), and the
+/// trial's line says what was injected; a rerun into the same `--out` with another latency is
+/// refused, and the deterministic mode refuses the flag (its own is `--reply-delay-steps`).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn deployed_eval_injects_latency_into_the_served_replies() {
+    let _alone = REAL_TIME.write().await;
+    let dir = tempfile::tempdir().unwrap();
+    let config = config(dir.path(), "eval-inject");
+    let models = models();
+    let out = dir.path().join("inject").to_string_lossy().into_owned();
+    let eval = |mode: &str, ms: &str| {
+        let words = [
+            "--sim",
+            "--models",
+            &models,
+            "--policy",
+            "inject",
+            "--positions",
+            "20",
+            "--seeds",
+            "1001",
+            "--trials",
+            "1",
+            "--seconds",
+            "3",
+            "--jobs",
+            "1",
+            "--config",
+            &config,
+            "--mode",
+            mode,
+            "--inject-latency-ms",
+            ms,
+            "--inject-jitter-ms",
+            "20",
+            "--record",
+            "none",
+            "--out",
+            &out,
+        ];
+        let args: EvalArgs = kubi::parse_args(&words).unwrap();
+        async move { kubi::eval::eval(&args, &Stop::new(), |_| {}, &mut |_, _| {}).await }
+    };
+    let r = eval("deployed", "250").await.unwrap().records;
+    assert_eq!(r.len(), 1);
+    let c = &r[0].counters;
+    assert_eq!(r[0].injected_latency_ms, Some([250.0, 20.0]));
+    assert!(c.policy_replies > 0, "{c:?}");
+    assert!(c.policy_waiting >= 7, "waited for the first reply: {c:?}");
+    assert_eq!(c.policy_stalls, 0, "{c:?}");
+    let e = eval("deployed", "100").await.unwrap_err();
+    assert!(e.to_string().contains("--inject-latency-ms 250"), "{e}");
+    let e = eval("deterministic", "100").await.unwrap_err();
+    assert!(e.to_string().contains("--reply-delay-steps"), "{e}");
 }

@@ -67,9 +67,16 @@ async fn serve_run(
         clients.push(c);
     }
     let name = format!("bench-batch-{max_batch}");
-    let server =
-        PolicyServer::start_with(&server_link, &name, pipeline, ServerOptions { max_batch })
-            .await?;
+    let server = PolicyServer::start_with(
+        &server_link,
+        &name,
+        pipeline,
+        ServerOptions {
+            max_batch,
+            inject: None,
+        },
+    )
+    .await?;
     let key = PolicyKeys::new(&name)?.query();
     let obs: Observation = synthetic_observation(w, h, 0)?;
     // Every client reaches the queryable (its declaration propagates), and the first runs

@@ -23,6 +23,10 @@
 //! truth; it must stay cheap (it delays the reply), and it sees only the observations this
 //! process serves.
 //!
+//! **Latency injection** ([`InjectedLatency`], `kubi serve --inject-latency-ms`): for tests,
+//! benches and evaluation only, every reply is held back by a delay plus a seeded jitter after
+//! its answer is ready, as a WAN would; it is logged as a warning at start.
+//!
 //! Must not: know key names beyond `kubi_protocol::keys`, block Zenoh's threads, or talk to a
 //! robot.
 
@@ -44,18 +48,63 @@ use crate::preprocess::RgbImage;
 /// Queries waiting for the inference thread before new ones are answered "busy".
 pub const QUEUE_CAPACITY: usize = 16;
 
-/// How the server batches.
+/// How the server batches, and whether it holds its replies back.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ServerOptions {
     /// Most observations run together (1: no batching).
     pub max_batch: usize,
+    /// **Latency injection, for tests, benches and evaluation only** (never a robot's
+    /// server): every successful reply is held back this long after its answer is ready.
+    pub inject: Option<InjectedLatency>,
 }
 
 impl Default for ServerOptions {
     /// Batches of up to 8: more robots than one inference server usually serves, and within
-    /// the request queue ([`QUEUE_CAPACITY`]).
+    /// the request queue ([`QUEUE_CAPACITY`]). No injected latency.
     fn default() -> Self {
-        ServerOptions { max_batch: 8 }
+        ServerOptions {
+            max_batch: 8,
+            inject: None,
+        }
+    }
+}
+
+/// **Latency injection, for tests, benches and evaluation only**: a network's latency added to
+/// a server's replies, as a WAN link between robot and server would (issue #13). The reply to
+/// observation `step` leaves `delay + jitter · u` after its answer is ready, `u` uniform in
+/// (0, 1) from a SplitMix64 of `seed ^ step` (so a run repeats, and with jitter replies
+/// overtake each other). The server's own timings (`PolicyTimings::total_us`) do not include
+/// it: to the robot it is transport.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct InjectedLatency {
+    pub delay: Duration,
+    pub jitter: Duration,
+    pub seed: u64,
+}
+
+impl InjectedLatency {
+    /// From milliseconds (`--inject-latency-ms`, `--inject-jitter-ms`); `None` when both are 0.
+    /// Negative or non-finite values are an error.
+    pub fn from_ms(delay_ms: f64, jitter_ms: f64, seed: u64) -> Result<Option<Self>, String> {
+        for (name, v) in [("latency", delay_ms), ("jitter", jitter_ms)] {
+            if !v.is_finite() || !(0.0..=60_000.0).contains(&v) {
+                return Err(format!("injected {name} must be 0 to 60000 ms, not {v} ms"));
+            }
+        }
+        if delay_ms == 0.0 && jitter_ms == 0.0 {
+            return Ok(None);
+        }
+        Ok(Some(InjectedLatency {
+            delay: Duration::from_secs_f64(delay_ms / 1e3),
+            jitter: Duration::from_secs_f64(jitter_ms / 1e3),
+            seed,
+        }))
+    }
+
+    /// How long the reply to observation `step` is held back.
+    pub fn hold_for(&self, step: u64) -> Duration {
+        let u = kubi_protocol::rand::SplitMix64::new(self.seed ^ step).uniform();
+        self.delay + self.jitter.mul_f64(u)
     }
 }
 
@@ -188,6 +237,14 @@ impl PolicyServer {
     ) -> Result<PolicyServer, ServerError> {
         let keys = PolicyKeys::new(name)?;
         let handle = tokio::runtime::Handle::try_current().map_err(ServerError::Runtime)?;
+        if let Some(i) = opts.inject {
+            tracing::warn!(
+                policy = name,
+                delay_ms = i.delay.as_secs_f64() * 1e3,
+                jitter_ms = i.jitter.as_secs_f64() * 1e3,
+                "LATENCY INJECTION: every reply is held back (tests and benches only)"
+            );
+        }
         let server: QueryServer<Observation, PolicyOutput> =
             link.serve(&keys.query(), QUEUE_CAPACITY).await?;
         let link_stats = server.stats().clone();
@@ -280,6 +337,7 @@ fn serve_loop(
             std::mem::take(&mut batch),
             &stats,
             on_answer.as_ref(),
+            opts.inject,
         );
     }
     // The queryable is undeclared when `server` drops here.
@@ -291,8 +349,9 @@ fn answer_batch(
     rt: &tokio::runtime::Handle,
     pipeline: &mut Pipeline,
     queries: Vec<IncomingQuery<Observation, PolicyOutput>>,
-    stats: &ServerStats,
+    stats: &Arc<ServerStats>,
     on_answer: Option<&AnswerHook>,
+    inject: Option<InjectedLatency>,
 ) {
     let started = Instant::now();
     let queue_us: Vec<u32> = queries
@@ -366,7 +425,7 @@ fn answer_batch(
                 out.timings.preprocess_us = out.timings.preprocess_us.saturating_add(decode_us);
                 out
             });
-        reply(rt, query, result, queue_us, n, stats, on_answer);
+        reply(rt, query, result, queue_us, n, stats, on_answer, inject);
     }
     tracing::trace!(
         us = started.elapsed().as_micros() as u64,
@@ -375,14 +434,16 @@ fn answer_batch(
     );
 }
 
+#[allow(clippy::too_many_arguments)]
 fn reply(
     rt: &tokio::runtime::Handle,
     query: IncomingQuery<Observation, PolicyOutput>,
     result: Result<PolicyOutput, Refusal>,
     queue_us: u32,
     batch: usize,
-    stats: &ServerStats,
+    stats: &Arc<ServerStats>,
     on_answer: Option<&AnswerHook>,
+    inject: Option<InjectedLatency>,
 ) {
     let recv_ns = query.request.recv_ns;
     let sent = match result {
@@ -398,6 +459,19 @@ fn reply(
                 hook(&query.request.msg, &out);
             }
             let stamp = query.request.header.stamp_ns;
+            if let Some(inject) = inject {
+                // Held back on the runtime, not here: the next batch runs meanwhile, and
+                // replies with more jitter are overtaken.
+                let hold = inject.hold_for(query.request.msg.step);
+                let stats = stats.clone();
+                rt.spawn(async move {
+                    tokio::time::sleep(hold).await;
+                    if query.reply(&out, stamp).await.is_err() {
+                        stats.reply_failures.fetch_add(1, Ordering::Relaxed);
+                    }
+                });
+                return;
+            }
             rt.block_on(query.reply(&out, stamp))
         }
         Err((kind, text)) => {

@@ -130,7 +130,10 @@ async fn the_server_batches_concurrent_robots() {
         &server_link,
         "batch-test",
         Pipeline::load(testdata("neck")).unwrap(),
-        ServerOptions { max_batch: 4 },
+        ServerOptions {
+            max_batch: 4,
+            inject: None,
+        },
     )
     .await
     .unwrap();

@@ -41,7 +41,10 @@ use kubi_protocol::messages::{
 use kubi_protocol::rotation::Pose10;
 use nalgebra::Isometry3;
 
-use crate::executor::{ChunkExecutor, ExecutorConfig, HoldReason, MAX_IN_FLIGHT, StepAction};
+use crate::executor::smoothness::{Smoothness, SmoothnessMeter};
+use crate::executor::{
+    ChunkExecutor, ExecutorConfig, Filed, HoldReason, MAX_IN_FLIGHT, StepAction,
+};
 use crate::hardware::{Arm, Clock, Gripper, HwError, Neck, StereoCamera, StereoImage};
 use crate::safety::{Command, Safety, SafetyConfig, Setpoints};
 use kubi_robot_model::kinematics::IkError;
@@ -211,6 +214,8 @@ pub struct AgentStats {
     pub policy_replies_dropped: AtomicU64,
     /// Why the last failed policy query failed (for operators' logs).
     pub policy_last_error: std::sync::Mutex<String>,
+    /// Policy mode's target steps and setpoint jerk (issue #13), updated every camera frame.
+    pub smoothness: std::sync::Mutex<Smoothness>,
 }
 
 /// The counters of [`AgentStats`] read at one moment, as plain numbers (for reports; `kubi
@@ -261,6 +266,11 @@ impl AgentStats {
             policy_neck_endpoint: get(&self.policy_neck_endpoint),
             policy_replies_dropped: get(&self.policy_replies_dropped),
         }
+    }
+
+    /// The smoothness of policy mode's motion so far ([`SmoothnessMeter`]).
+    pub fn smoothness(&self) -> Smoothness {
+        self.smoothness.lock().map(|s| *s).unwrap_or_default()
     }
 
     /// Why the last failed policy query failed, if any query has failed.
@@ -468,6 +478,8 @@ pub async fn start(cfg: AgentConfig, link: &Link, hw: Hardware) -> Result<AgentH
                 done_rx,
                 stop: ctl_stop,
                 stats: ctl_stats,
+                smooth: SmoothnessMeter::new(),
+                filed_since_step: false,
             };
             let r = ctl.run();
             // The camera ends with the loop.
@@ -510,6 +522,10 @@ struct Control {
     done_rx: flume::Receiver<()>,
     stop: Arc<AtomicBool>,
     stats: Arc<AgentStats>,
+    /// Policy mode's target steps and setpoint jerk.
+    smooth: SmoothnessMeter,
+    /// A reply was filed since the last policy step: the next one is a switch.
+    filed_since_step: bool,
 }
 
 impl Control {
@@ -558,6 +574,8 @@ impl Control {
                     executor.reset(now);
                     self.events.drain().for_each(drop);
                     self.delayed.clear();
+                    self.smooth.reset_motion();
+                    self.filed_since_step = false;
                 }
                 self.policy_tick(&mut safety, &mut executor, frame_index, frame_due, now);
             } else {
@@ -566,6 +584,12 @@ impl Control {
             }
             prev_mode = mode;
             let sp = safety.tick(now);
+            if mode == Mode::Policy {
+                self.smooth.on_tick(&sp.arm, &sp.neck, dt_ns as f64 * 1e-9);
+                if frame_due && let Ok(mut m) = self.stats.smoothness.lock() {
+                    *m = self.smooth.result();
+                }
+            }
             let mut hw_fault = false;
             if let Err(e) = self.write(&sp) {
                 hw_fault = true;
@@ -717,8 +741,10 @@ impl Control {
             .iter()
             .position(|r| frame > r.out.step.saturating_add(delay))
         {
-            if let Some(r) = self.delayed.remove(i) {
-                executor.insert(&r.out, r.obs_neck, frame, now);
+            if let Some(r) = self.delayed.remove(i)
+                && executor.insert(&r.out, r.obs_neck, frame, now) == Filed::Filed
+            {
+                self.filed_since_step = true;
             }
         }
         let action = match frame_due.then_some(frame) {
@@ -730,6 +756,11 @@ impl Control {
             None if executor.check_stall(now) => Some(StepAction::Hold(HoldReason::Stalled)),
             None => None,
         };
+        if let Some(StepAction::Act { arm, neck }) = &action {
+            let switched = std::mem::take(&mut self.filed_since_step);
+            self.smooth
+                .on_step(arm.as_ref().map(|(q, _)| q), neck.as_ref(), switched);
+        }
         match action {
             None => {}
             Some(StepAction::Hold(HoldReason::Waiting)) => safety.keep_still(now),

@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use kubi_robot::agent::AgentCounters;
+use kubi_robot::executor::smoothness::Smoothness;
 use serde::{Deserialize, Serialize};
 
 use super::Mode;
@@ -48,6 +49,10 @@ pub struct TrialRecord {
     /// Injected reply latency, camera frames (`--reply-delay-steps`); absent: none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reply_delay_steps: Option<u32>,
+    /// Latency injected into the served policy's replies (`--inject-latency-ms`,
+    /// `--inject-jitter-ms`), ms; absent: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub injected_latency_ms: Option<[f64; 2]>,
     /// Where the apple started (world, its centre, m).
     pub apple_start: [f64; 3],
     /// The whole apple in both eyes' images at the neck's rest pose (the camera model's
@@ -70,6 +75,10 @@ pub struct TrialRecord {
     pub end_faults: Option<u32>,
     pub end_mode: Option<String>,
     pub counters: Counters,
+    /// Policy mode's target steps at chunk switches and setpoint jerk
+    /// (`kubi_robot::executor::smoothness`); absent in lines written before it was measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub smoothness: Option<Smoothness>,
     /// Wall-clock seconds the trial took.
     pub wall_s: f64,
     /// Which robot name (key space) ran it.
@@ -203,6 +212,7 @@ pub(crate) mod tests {
             arm_window: Some(50),
             blend: None,
             reply_delay_steps: None,
+            injected_latency_ms: None,
             apple_start: [0.5, -0.1, 0.755],
             in_view: true,
             rest_visibility: ["inside".into(), "inside".into()],
@@ -215,6 +225,7 @@ pub(crate) mod tests {
             end_faults: Some(0),
             end_mode: Some("Policy".into()),
             counters: Counters::default(),
+            smoothness: None,
             wall_s: 3.5,
             robot: "eval".into(),
             software: crate::software_version(),

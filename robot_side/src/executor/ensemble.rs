@@ -63,7 +63,15 @@ pub enum Blend {
     /// goes out and the robot holds until its reply is filed (the chunk executor does the
     /// asking and the re-basing; here a step is covered by that one chunk).
     Sync,
+    /// LeRobot async inference's client as it runs: its merge (0.3 queued / 0.7 new, as
+    /// [`Blend::LEROBOT`]) with its send trigger — an observation goes out when the steps still
+    /// queued are at most [`LEROBOT_THRESHOLD`] of a chunk (`chunk_size_threshold`, default
+    /// 0.5), one at a time (its server holds one observation) — instead of kubi's ask-ahead.
+    Lerobot,
 }
+
+/// LeRobot's `chunk_size_threshold` default: send when `queue / chunk ≤ 0.5`.
+pub const LEROBOT_THRESHOLD: f64 = 0.5;
 
 /// Entries of a chunk synchronous execution runs before it asks again: the neck chunk's length
 /// (10 steps, 333 ms), so both chunks cover every step they run and the neck re-observes as
@@ -80,6 +88,16 @@ impl Blend {
             Blend::Ensemble => "ensemble",
             Blend::Merge { .. } => "lerobot-merge",
             Blend::Sync => "sync",
+            Blend::Lerobot => "lerobot",
+        }
+    }
+
+    /// The merge's weight of what is queued, for the blends that merge (LeRobot's).
+    pub fn merge_old(self) -> Option<f32> {
+        match self {
+            Blend::Merge { old } => Some(old),
+            Blend::Lerobot => Some(0.3),
+            Blend::Ensemble | Blend::Sync => None,
         }
     }
 
@@ -89,6 +107,7 @@ impl Blend {
             "ensemble" => Some(Blend::Ensemble),
             "lerobot-merge" => Some(Blend::LEROBOT),
             "sync" => Some(Blend::Sync),
+            "lerobot" => Some(Blend::Lerobot),
             _ => None,
         }
     }
@@ -149,7 +168,7 @@ impl<const D: usize> TemporalEnsemble<D> {
     /// The ensembled action for `step`: `None` when no chunk covers it.
     pub fn action_at(&self, step: u64) -> Option<[f32; D]> {
         let covering = || self.chunks.iter().filter_map(|c| c.at(step));
-        if let Blend::Merge { old } = self.blend {
+        if let Some(old) = self.blend.merge_old() {
             // One walk: the fold needs no count.
             let old = f64::from(old);
             let mut it = covering();

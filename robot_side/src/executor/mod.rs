@@ -47,6 +47,7 @@
 
 pub mod ensemble;
 pub mod rtt;
+pub mod smoothness;
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -247,6 +248,8 @@ pub struct ChunkExecutor {
     server_alive: bool,
     stalled: bool,
     in_gap: bool,
+    /// The length of the last filed arm chunk (LeRobot's trigger measures the queue in it).
+    last_arm_chunk_len: usize,
     stats: ExecutorStats,
 }
 
@@ -283,6 +286,7 @@ impl ChunkExecutor {
             server_alive: true,
             stalled: false,
             in_gap: false,
+            last_arm_chunk_len: 0,
             stats: ExecutorStats::default(),
         }
     }
@@ -337,6 +341,15 @@ impl ChunkExecutor {
         if self.cfg.blend == ensemble::Blend::Sync {
             // One at a time, once the chunk in hand has run out (this step was its last).
             return out == 0 && self.arm.last_covered_step().is_none_or(|h| step >= h);
+        }
+        if self.cfg.blend == ensemble::Blend::Lerobot {
+            // LeRobot's trigger: the queue at or below the threshold of a chunk, one at a time.
+            let queued = self
+                .arm
+                .last_covered_step()
+                .map_or(0, |h| h.saturating_sub(step));
+            let chunk = self.last_arm_chunk_len.max(1) as f64;
+            return out == 0 && queued as f64 <= ensemble::LEROBOT_THRESHOLD * chunk;
         }
         if out >= self.cfg.ask.max_in_flight.max(1) {
             return false;
@@ -425,6 +438,7 @@ impl ChunkExecutor {
             return Filed::Stale;
         }
         self.arm.insert(s, reply.arm_chunk.clone());
+        self.last_arm_chunk_len = reply.arm_chunk.len();
         if !reply.neck_chunk.is_empty() {
             let targets = integrate_neck(obs_neck, &reply.neck_chunk);
             if let Some(&last) = targets.last()
@@ -713,6 +727,29 @@ mod tests {
         let (out, asked) = run_loop(ExecutorConfig::default(), k, 3 * (h + k) + 1);
         assert!(out[(k + 1) as usize..].iter().all(Option::is_some));
         assert!(asked.len() > 4);
+    }
+
+    #[test]
+    fn lerobots_client_asks_when_half_a_chunk_is_left_and_merges_point_three_point_seven() {
+        let lerobot = ExecutorConfig {
+            blend: ensemble::Blend::Lerobot,
+            ..ExecutorConfig::default()
+        };
+        // No latency, 50-step chunks: the first query at once, then one whenever 25 steps or
+        // fewer are queued (the reply to step p covers p+1..=p+50: asked again at p+25).
+        let (out, asked) = run_loop(lerobot, 0, 101);
+        assert_eq!(asked, vec![0, 25, 50, 75, 100]);
+        assert!(
+            out[1..].iter().all(Option::is_some),
+            "never uncovered after the first"
+        );
+        // Step 30 is covered by the replies to 0 (entry 29: 29) and 25 (entry 4: 2504):
+        // 0.3 queued + 0.7 new.
+        let want = 0.3 * 29.0 + 0.7 * 2504.0;
+        assert!((out[30].unwrap() - want).abs() < 1e-2, "{:?}", out[30]);
+        // 4 steps late the trigger is the same (it counts the queue, not the latency).
+        let (_, asked) = run_loop(lerobot, 4, 101);
+        assert_eq!(asked[..3], [0, 25, 50]);
     }
 
     #[test]
