@@ -443,6 +443,7 @@ fn to_record(
         lifted: ev.lifted,
         end_faults: run.end_state.map(|s| s.faults),
         end_mode: run.end_state.map(|s| format!("{:?}", s.mode)),
+        end_safety: run.end_state.map(|s| s.safety),
         counters: run.counters,
         smoothness: Some(run.smoothness),
         wall_s: run.wall_s,

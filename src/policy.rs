@@ -449,6 +449,8 @@ pub struct EndState {
     pub mode: kubi_protocol::messages::Mode,
     /// `kubi_protocol::messages::faults` bits.
     pub faults: u32,
+    /// The safety layer's running totals (refusals, clamps, holds) at that tick.
+    pub safety: kubi_protocol::messages::SafetyCounters,
 }
 
 impl EndState {
@@ -951,6 +953,7 @@ async fn last_state(sub: &Subscriber<RobotState>, ticks: u64) -> Option<EndState
             return Some(EndState {
                 mode: got.msg.mode,
                 faults: got.msg.faults,
+                safety: got.msg.safety,
             });
         }
     }

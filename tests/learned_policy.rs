@@ -105,4 +105,15 @@ async fn the_committed_with_neck_model_picks_the_apple_in_and_out_of_view() {
             .any(|r| r.outcome == "success" && wholly(&r)),
         "no success wholly out of view: the active neck did not find the apple"
     );
+    // The safety layer's workspace and keep-out boxes (robot.toml's defaults) never had to
+    // stop the learned arm: the task fits inside them.
+    for r in &report.records {
+        let safety = r.end_safety.expect("the last state arrived");
+        assert_eq!(
+            (safety.workspace, safety.joint_limit, safety.non_finite),
+            (0, 0, 0),
+            "grid {}: {safety:?}",
+            r.position
+        );
+    }
 }

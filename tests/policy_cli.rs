@@ -341,8 +341,9 @@ async fn the_oracle_policy_succeeds_through_the_executor_in_and_out_of_view() {
         assert_eq!(r.in_view, in_view, "{r:?}");
         assert_eq!(r.class, Class::Success, "grid {}: {r:?}", r.position);
         assert!(r.lifted && r.min_tool_apple_m < 0.02, "{r:?}");
-        // Every query answered.
+        // Every query answered; the workspace and keep-out boxes never stopped the arm.
         assert_eq!(r.counters.policy_errors, 0, "{r:?}");
+        assert_eq!(r.end_safety.map(|s| s.workspace), Some(0), "{r:?}");
         assert_eq!(r.counters.policy_ik_failures, 0, "{r:?}");
     }
     let s = report.summary();

@@ -173,8 +173,14 @@ pub struct Hardware {
     pub clock: Box<dyn Clock>,
     pub camera: CameraFactory,
     pub tool_pose: ToolPose,
+    /// The arm's body points at given joints (`Ur5::body_points_world`), for the safety
+    /// layer's workspace and keep-out checks.
+    pub body_points: BodyPointsArc,
     pub ik: InverseKinematics,
 }
+
+/// Forward kinematics of the arm's body points, shared ([`crate::safety::BodyPoints`]).
+pub type BodyPointsArc = Arc<dyn Fn(&[f64; 6]) -> crate::safety::BodyPoints + Send + Sync>;
 
 impl std::fmt::Debug for Hardware {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -389,6 +395,7 @@ pub async fn start(cfg: AgentConfig, link: &Link, hw: Hardware) -> Result<AgentH
         clock,
         camera,
         tool_pose,
+        body_points,
         ik,
     } = hw;
 
@@ -467,6 +474,7 @@ pub async fn start(cfg: AgentConfig, link: &Link, hw: Hardware) -> Result<AgentH
                 neck,
                 clock,
                 tool_pose,
+                body_points,
                 ik,
                 events: event_rx,
                 answered: answered_rx,
@@ -508,6 +516,7 @@ struct Control {
     neck: Box<dyn Neck>,
     clock: Box<dyn Clock>,
     tool_pose: ToolPose,
+    body_points: BodyPointsArc,
     ik: InverseKinematics,
     events: flume::Receiver<PolicyEvent>,
     /// Steps whose query finished (answered or failed), for [`PolicyClient::wait_for_replies`].
@@ -538,12 +547,8 @@ impl Control {
             gripper: self.gripper.read()?,
             neck: self.neck.read()?,
         };
-        let tool = self.tool_pose.clone();
-        let mut safety = Safety::new(
-            self.cfg.safety,
-            Box::new(move |q: &[f64; 6]| tool(q).translation.vector),
-            start,
-        );
+        let body = self.body_points.clone();
+        let mut safety = Safety::new(self.cfg.safety, Box::new(move |q| body(q)), start);
         let t0 = self.clock.now_ns();
         let mut next_frame = t0;
         let mut step: u64 = 0;

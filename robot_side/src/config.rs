@@ -15,6 +15,21 @@
 //! neck_max_accel = 20.0    # rad/s², the same for the neck
 //! min_tool_z_above_desk = 0.01  # m: the tool point never goes lower than desk top + this
 //!
+//! # The tool point stays in this box (world, m). Default: the sim desk's, from its near edge
+//! # −15 cm to its far edge +10 cm, its right edge −15 cm to its left edge +5 cm, up to 60 cm
+//! # above it. A real desk needs its own.
+//! [workspace]
+//! min = [0.15, -0.60, 0.72]
+//! max = [1.00, 0.50, 1.32]
+//! # No point of the arm's body (elbow, wrists, flange, the links' midpoints, the tool point)
+//! # enters this box (world, m): the torso, neck and head. Default: from the neck pivot
+//! # (`[model.head] neck_pivot`) 30 cm back, 20 cm forward, ±20 cm sideways, from the floor to
+//! # 25 cm above it (the head reaches ~13 cm forward of the pivot; the rest is the links'
+//! # radius and a margin).
+//! [keep_out]
+//! min = [-0.30, -0.20, 0.0]
+//! max = [0.20, 0.20, 1.52]
+//!
 //! [link]
 //! mode = "peer"            # or "client" (through a router)
 //! listen = ["tcp/127.0.0.1:7447"]
@@ -97,6 +112,10 @@ pub struct RobotConfig {
     pub max_joint_accel: f64,
     pub neck_max_accel: f64,
     pub min_tool_z_above_desk: f64,
+    /// The tool point's box (default [`RobotConfig::default_workspace`]).
+    pub workspace: Option<BoxSection>,
+    /// The box the arm's body stays out of (default [`RobotConfig::default_keep_out`]).
+    pub keep_out: Option<BoxSection>,
     pub link: LinkSection,
     /// The robot's body: arm mount, head geometry (default: the sim desk's).
     pub model: RobotModel,
@@ -104,6 +123,31 @@ pub struct RobotConfig {
     pub arm: ArmBackend,
     /// Which neck: the simulator's (default) or two Dynamixel servos.
     pub neck: NeckBackend,
+}
+
+/// `[workspace]`, `[keep_out]`: an axis-aligned box, world frame, metres.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoxSection {
+    pub min: [f64; 3],
+    pub max: [f64; 3],
+}
+
+impl BoxSection {
+    fn aabb(&self, name: &str) -> Result<crate::safety::Aabb, ConfigError> {
+        if self.min.iter().chain(&self.max).any(|v| !v.is_finite()) {
+            return Err(ConfigError::Invalid(format!(
+                "[{name}] min and max must be finite (got {:?}, {:?})",
+                self.min, self.max
+            )));
+        }
+        crate::safety::Aabb::new(self.min, self.max).ok_or_else(|| {
+            ConfigError::Invalid(format!(
+                "[{name}] min must be below max on every axis (got {:?}, {:?})",
+                self.min, self.max
+            ))
+        })
+    }
 }
 
 /// `backend = "sim"`: no other keys (a unit variant would let serde skip them silently).
@@ -240,6 +284,8 @@ impl Default for RobotConfig {
             max_joint_accel: 5.0,
             neck_max_accel: 20.0,
             min_tool_z_above_desk: 0.01,
+            workspace: None,
+            keep_out: None,
             link: LinkSection::default(),
             model: RobotModel::desk(),
             arm: ArmBackend::default(),
@@ -307,6 +353,12 @@ impl RobotConfig {
                 self.width, self.height
             )));
         }
+        if let Some(b) = &self.workspace {
+            b.aabb("workspace")?;
+        }
+        if let Some(b) = &self.keep_out {
+            b.aabb("keep_out")?;
+        }
         if let ArmBackend::Ur(u) = &self.arm {
             let ok = |v: f64, lo: f64, hi: f64| v.is_finite() && (lo..=hi).contains(&v);
             if !ok(u.frequency, 1.0, 500.0)
@@ -334,9 +386,48 @@ impl RobotConfig {
         Ok(())
     }
 
+    /// The tool point's box when the file names none: the sim desk's (its x and y from
+    /// `kubi_robot_model::scene`), up to 60 cm above `desk_top_z`.
+    pub fn default_workspace(desk_top_z: f64) -> crate::safety::Aabb {
+        use kubi_robot_model::scene::{DESK_DEPTH, DESK_NEAR_X, DESK_WIDTH};
+        crate::safety::Aabb {
+            min: [DESK_NEAR_X - 0.15, -DESK_WIDTH / 2.0 - 0.15, desk_top_z],
+            max: [
+                DESK_NEAR_X + DESK_DEPTH + 0.10,
+                DESK_WIDTH / 2.0 + 0.05,
+                desk_top_z + 0.60,
+            ],
+        }
+    }
+
+    /// The keep-out box when the file names none: around the torso, neck and head, from the
+    /// model's neck pivot.
+    pub fn default_keep_out(model: &RobotModel) -> crate::safety::Aabb {
+        let p = model.head.neck_pivot;
+        crate::safety::Aabb {
+            min: [p[0] - 0.30, p[1] - 0.20, 0.0],
+            max: [p[0] + 0.20, p[1] + 0.20, p[2] + 0.25],
+        }
+    }
+
+    /// The tool point's box and the keep-out box this file sets (or the defaults).
+    pub fn boxes(&self, desk_top_z: f64) -> (crate::safety::Aabb, crate::safety::Aabb) {
+        let or = |b: &Option<BoxSection>, d| {
+            b.map_or(d, |b| crate::safety::Aabb {
+                min: b.min,
+                max: b.max,
+            })
+        };
+        (
+            or(&self.workspace, Self::default_workspace(desk_top_z)),
+            or(&self.keep_out, Self::default_keep_out(&self.model)),
+        )
+    }
+
     /// The agent settings; `desk_top_z` is the desk surface height of the scene and `limits` the
     /// arm's joint range for the task (the speed limit comes from this file).
     pub fn agent(&self, desk_top_z: f64, limits: JointLimits) -> AgentConfig {
+        let (workspace, keep_out) = self.boxes(desk_top_z);
         AgentConfig {
             robot: self.robot.clone(),
             state_hz: self.state_hz,
@@ -353,6 +444,8 @@ impl RobotConfig {
                 },
                 neck_max_speed: self.neck_max_speed,
                 min_tool_z: desk_top_z + self.min_tool_z_above_desk,
+                workspace,
+                keep_out: Some(keep_out),
                 watchdog_ns: self.watchdog_ms * 1_000_000,
                 arm_max_accel: [self.max_joint_accel; 6],
                 neck_max_accel: self.neck_max_accel,
@@ -421,6 +514,9 @@ mod tests {
         for bad in [
             "[arm]\nbackend = \"ur\"\nhost = \"10.0.0.2\"\nspeed = 1",
             "[arm]\nbackend = \"kuka\"",
+            "[workspace]\nmin = [1.0, 0.0, 0.0]\nmax = [0.0, 1.0, 1.0]",
+            "[keep_out]\nmin = [0.0, 0.0, 0.0]\nmax = [1.0, 1.0, nan]",
+            "[keep_out]\nmin = [0.0, 0.0, 0.0]\nmax = [1.0, 1.0, 1.0]\nmargin = 0.1",
             "[neck]\nbackend = \"sim\"\nyaw = 1",
             "[arm]\nbackend = \"ur\"\nhost = \"not an address\"",
             "[arm]\nbackend = \"ur\"\nhost = \"10.0.0.2\"\ngain = 5000.0",
@@ -434,8 +530,87 @@ mod tests {
     fn documented_example_parses() {
         let text = doc_example(0);
         let c = RobotConfig::from_toml(&text).unwrap();
-        assert_eq!(c, RobotConfig::default());
-        assert_eq!(c.agent(0.72, JointLimits::UR5).safety.min_tool_z, 0.73);
+        // The documented boxes are the defaults (the file names them; the default derives them).
+        let close = |a: crate::safety::Aabb, b: crate::safety::Aabb| {
+            (0..3).all(|i| (a.min[i] - b.min[i]).abs() < 1e-9 && (a.max[i] - b.max[i]).abs() < 1e-9)
+        };
+        let (w, k) = c.boxes(0.72);
+        let (dw, dk) = RobotConfig::default().boxes(0.72);
+        assert!(close(w, dw) && close(k, dk), "{w:?} {dw:?} {k:?} {dk:?}");
+        let plain = RobotConfig {
+            workspace: None,
+            keep_out: None,
+            ..c.clone()
+        };
+        assert_eq!(plain, RobotConfig::default());
+        let safety = c.agent(0.72, JointLimits::UR5).safety;
+        assert_eq!(safety.min_tool_z, 0.73);
+        assert!(safety.keep_out.is_some() && safety.workspace != crate::safety::Aabb::EVERYWHERE);
+    }
+
+    /// The default workspace and keep-out boxes leave the task its room: every pose of the
+    /// desk task (home; above each of the 44 cells from the apple's centre up to 20 cm, the
+    /// expert's lift is 15; the same over the plate), reached by the IK and on a joint-space
+    /// path from home, keeps the tool point inside the workspace box and every body point at
+    /// least 5 cm outside the keep-out box (9 cm, measured) — and a box drawn 10 cm further out
+    /// would be hit, so the box is not so loose that it guards nothing near the arm.
+    #[test]
+    fn the_default_boxes_leave_the_desk_task_its_room() {
+        use kubi_robot_model::scene;
+        use nalgebra::{Isometry3, Translation3, Vector3};
+        let c = RobotConfig::default();
+        let (work, keep) = c.boxes(scene::DESK_TOP_Z);
+        let ur5 = scene::arm();
+        let mut targets = vec![Vector3::from(scene::HOME_TCP)];
+        let plate = scene::apple_centre(scene::PLATE_CENTRE[0], scene::PLATE_CENTRE[1]);
+        for base in scene::GRID
+            .iter()
+            .map(|g| scene::apple_centre(g.x, g.y))
+            .chain([plate])
+        {
+            for dz in [0.0, 0.05, 0.10, 0.15, 0.20] {
+                targets.push(base + Vector3::new(0.0, 0.0, dz));
+            }
+        }
+        let (mut tool_margin, mut body_clearance) = (f64::INFINITY, f64::INFINITY);
+        let grown = crate::safety::Aabb {
+            min: keep.min.map(|v| v - 0.10),
+            max: keep.max.map(|v| v + 0.10),
+        };
+        let mut grown_hit = false;
+        for t in &targets {
+            let pose = Isometry3::from_parts(Translation3::from(*t), scene::grasp_rotation());
+            let q = ur5.ik_world(&pose, &scene::HOME_Q).unwrap();
+            for k in 0..=20 {
+                let a = f64::from(k) / 20.0;
+                let qq: [f64; 6] =
+                    std::array::from_fn(|i| scene::HOME_Q[i] + a * (q[i] - scene::HOME_Q[i]));
+                let points = ur5.body_points_world(&qq);
+                let tool = points[points.len() - 1];
+                assert!(work.contains(&tool), "{tool:?} outside {work:?}");
+                tool_margin = tool_margin.min(
+                    (0..3)
+                        .map(|i| (tool[i] - work.min[i]).min(work.max[i] - tool[i]))
+                        .fold(f64::INFINITY, f64::min),
+                );
+                for p in &points {
+                    body_clearance = body_clearance.min(keep.outside_by(p));
+                    grown_hit |= grown.contains(p);
+                }
+            }
+        }
+        assert!(
+            tool_margin >= 0.03,
+            "tool within {tool_margin} m of the box"
+        );
+        assert!(
+            body_clearance >= 0.05,
+            "a body point {body_clearance} m from the keep-out box"
+        );
+        assert!(
+            grown_hit,
+            "the keep-out box guards nothing near the arm's path"
+        );
     }
 
     #[test]

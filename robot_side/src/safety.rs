@@ -6,8 +6,12 @@
 //!   motion command is refused and the setpoints freeze where the robot is;
 //! - **finite numbers**: a command with NaN/inf anywhere is rejected whole;
 //! - **joint position limits**: an arm target outside the limits is rejected whole;
-//! - **workspace**: an arm target whose tool point lies below the desk surface (plus a margin) is
-//!   rejected, and each interpolated setpoint is checked again before it is sent;
+//! - **workspace**: an arm target is rejected when its tool point lies below the desk surface
+//!   (plus a margin) or outside the workspace box, or when any point of the arm's body (the
+//!   elbow, the wrists, the flange, the links' midpoints, the tool point:
+//!   `Ur5::body_points_world`) lies inside the keep-out box around the torso and neck; each
+//!   interpolated setpoint is checked again before it is sent (a setpoint that would go deeper
+//!   into a violation is refused, so an arm started outside the workspace can still leave it);
 //! - **neck limits**: neck targets are clamped into yaw ±1.2, pitch 0..1.2 (a person's head goes
 //!   further than the robot's neck; clamping is the expected behaviour);
 //! - **velocity limits**: setpoints move towards their targets at most `max_speed · dt` per tick
@@ -28,7 +32,7 @@ use kubi_protocol::geometry::{NECK_PITCH_MAX, NECK_PITCH_MIN, NECK_YAW_LIMIT};
 use kubi_protocol::messages::{EStop, EStopAction, Mode, NeckPose, SafetyCounters, faults};
 use nalgebra::Vector3;
 
-pub use kubi_robot_model::kinematics::JointLimits;
+pub use kubi_robot_model::kinematics::{ARM_BODY_POINTS, JointLimits};
 
 /// Configuration of the safety layer.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -39,6 +43,11 @@ pub struct SafetyConfig {
     pub neck_max_speed: f64,
     /// Lowest allowed tool-point height (world z, metres): the desk surface plus a margin.
     pub min_tool_z: f64,
+    /// The box the tool point must stay in (world, metres; [`Aabb::EVERYWHERE`]: no box).
+    pub workspace: Aabb,
+    /// A box no point of the arm's body may enter: the torso, neck and head with a margin
+    /// (world, metres; `None`: none).
+    pub keep_out: Option<Aabb>,
     /// No fresh command for this long (ns) in teleop/policy mode → hold.
     pub watchdog_ns: u64,
     /// Joint acceleration limit of a hold's deceleration and of the ramp when motion resumes,
@@ -59,6 +68,8 @@ impl Default for SafetyConfig {
             },
             neck_max_speed: 3.0,
             min_tool_z: 0.0,
+            workspace: Aabb::EVERYWHERE,
+            keep_out: None,
             watchdog_ns: 200_000_000,
             arm_max_accel: [5.0; 6],
             neck_max_accel: 20.0,
@@ -77,8 +88,59 @@ pub enum HoldPhase {
     Held,
 }
 
-/// Forward kinematics of the tool point, world frame, for the workspace check.
-pub type ToolPointFn = Box<dyn Fn(&[f64; 6]) -> Vector3<f64> + Send>;
+/// An axis-aligned box, world frame, metres.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Aabb {
+    pub min: [f64; 3],
+    pub max: [f64; 3],
+}
+
+impl Aabb {
+    /// All of space (no workspace box).
+    pub const EVERYWHERE: Aabb = Aabb {
+        min: [f64::NEG_INFINITY; 3],
+        max: [f64::INFINITY; 3],
+    };
+
+    /// A box; `min` must be below `max` on every axis (and finite or infinite, not NaN).
+    pub fn new(min: [f64; 3], max: [f64; 3]) -> Option<Aabb> {
+        (0..3).all(|i| min[i] < max[i]).then_some(Aabb { min, max })
+    }
+
+    pub fn contains(&self, p: &Vector3<f64>) -> bool {
+        (0..3).all(|i| p[i] >= self.min[i] && p[i] <= self.max[i])
+    }
+
+    /// How far `p` is outside the box (0 inside), metres.
+    pub fn outside_by(&self, p: &Vector3<f64>) -> f64 {
+        (0..3)
+            .map(|i| (self.min[i] - p[i]).max(p[i] - self.max[i]).max(0.0))
+            .map(|d| d * d)
+            .sum::<f64>()
+            .sqrt()
+    }
+
+    /// How deep `p` is inside the box (0 outside): its distance to the nearest face, metres.
+    pub fn inside_by(&self, p: &Vector3<f64>) -> f64 {
+        (0..3)
+            .map(|i| (p[i] - self.min[i]).min(self.max[i] - p[i]))
+            .fold(f64::INFINITY, f64::min)
+            .max(0.0)
+    }
+}
+
+/// Points along the arm's body, world frame, the tool point last
+/// (`kubi_robot_model::kinematics::Ur5::body_points_world`).
+pub type BodyPoints = [Vector3<f64>; ARM_BODY_POINTS];
+
+/// Forward kinematics of the arm's body points, for the workspace and keep-out checks.
+pub type BodyPointsFn = Box<dyn Fn(&[f64; 6]) -> BodyPoints + Send>;
+
+/// A [`BodyPointsFn`] that knows only the tool point (every body point is the tool point):
+/// enough where no keep-out box is set.
+pub fn tool_point_only(f: impl Fn(&[f64; 6]) -> Vector3<f64> + Send + 'static) -> BodyPointsFn {
+    Box::new(move |q| [f(q); ARM_BODY_POINTS])
+}
 
 /// A command from any source, already parsed (teleop messages map onto it 1:1; the policy
 /// executor produces it from chunks).
@@ -122,7 +184,7 @@ pub struct Setpoints {
 /// The safety layer's state.
 pub struct Safety {
     cfg: SafetyConfig,
-    tool_point: ToolPointFn,
+    body_points: BodyPointsFn,
     mode: Mode,
     estop: bool,
     /// Where the layer is taking the robot (accepted targets).
@@ -204,10 +266,10 @@ fn step_towards(from: f64, to: f64, max_step: f64) -> (f64, bool) {
 
 impl Safety {
     /// Start holding at the measured `current` pose, in [`Mode::Hold`].
-    pub fn new(cfg: SafetyConfig, tool_point: ToolPointFn, current: Setpoints) -> Self {
+    pub fn new(cfg: SafetyConfig, body_points: BodyPointsFn, current: Setpoints) -> Self {
         Safety {
             cfg,
-            tool_point,
+            body_points,
             mode: Mode::Hold,
             estop: false,
             target: current,
@@ -377,7 +439,7 @@ impl Safety {
                 self.counters.joint_limit += 1;
                 return Verdict::Rejected(Rejection::JointLimit);
             }
-            if (self.tool_point)(q).z < self.cfg.min_tool_z {
+            if self.violation(q) > 0.0 {
                 self.counters.workspace += 1;
                 return Verdict::Rejected(Rejection::Workspace);
             }
@@ -520,7 +582,7 @@ impl Safety {
             self.faults &= !VELOCITY_NOTED;
         }
         // The interpolated path may dip where neither end does: check every setpoint.
-        if next.arm != self.setpoint.arm && (self.tool_point)(&next.arm).z < self.cfg.min_tool_z {
+        if next.arm != self.setpoint.arm && self.worsens(&next.arm) {
             self.counters.workspace += 1;
             next.arm = self.setpoint.arm;
             self.target.arm = self.setpoint.arm;
@@ -538,7 +600,7 @@ impl Safety {
             let q = self.setpoint.arm[i] + v * dt;
             next.arm[i] = q.clamp(l.min[i], l.max[i]);
         }
-        if next.arm != self.setpoint.arm && (self.tool_point)(&next.arm).z < self.cfg.min_tool_z {
+        if next.arm != self.setpoint.arm && self.worsens(&next.arm) {
             self.counters.workspace += 1;
             next.arm = self.setpoint.arm;
         }
@@ -554,6 +616,26 @@ impl Safety {
     /// The current setpoints (what was sent last).
     pub fn setpoints(&self) -> Setpoints {
         self.setpoint
+    }
+
+    /// How far the arm at `q` is from its allowed space, metres (0: allowed): the tool point
+    /// below the floor height or outside the box, plus how deep each body point is inside the
+    /// keep-out box.
+    pub fn violation(&self, q: &[f64; 6]) -> f64 {
+        let points = (self.body_points)(q);
+        let tool = &points[ARM_BODY_POINTS - 1];
+        let mut v = (self.cfg.min_tool_z - tool.z).max(0.0) + self.cfg.workspace.outside_by(tool);
+        if let Some(k) = &self.cfg.keep_out {
+            v += points.iter().map(|p| k.inside_by(p)).sum::<f64>();
+        }
+        v
+    }
+
+    /// Whether moving the arm's setpoint to `next` leaves it in violation and no better off
+    /// than now (an arm outside its space may move only towards it).
+    fn worsens(&self, next: &[f64; 6]) -> bool {
+        let v = self.violation(next);
+        v > 0.0 && v >= self.violation(&self.setpoint.arm)
     }
 }
 
@@ -575,7 +657,7 @@ mod tests {
         };
         Safety::new(
             SafetyConfig::default(),
-            Box::new(|q: &[f64; 6]| Vector3::new(0.0, 0.0, 0.5 + q[1])),
+            tool_point_only(|q: &[f64; 6]| Vector3::new(0.0, 0.0, 0.5 + q[1])),
             start,
         )
     }
@@ -840,7 +922,7 @@ mod tests {
         };
         let mut s = Safety::new(
             cfg,
-            Box::new(|q: &[f64; 6]| Vector3::new(0.0, 0.0, 0.5 + q[1])),
+            tool_point_only(|q: &[f64; 6]| Vector3::new(0.0, 0.0, 0.5 + q[1])),
             start,
         );
         teleop(&mut s, 0);
@@ -913,7 +995,9 @@ mod tests {
                 min_tool_z: 0.1,
                 ..SafetyConfig::default()
             },
-            Box::new(|q: &[f64; 6]| Vector3::new(0.0, 0.0, 0.5 + q[1] - 2.0 * q[2] * (1.0 - q[2]))),
+            tool_point_only(|q: &[f64; 6]| {
+                Vector3::new(0.0, 0.0, 0.5 + q[1] - 2.0 * q[2] * (1.0 - q[2]))
+            }),
             start,
         );
         teleop(&mut s, 0);
@@ -932,5 +1016,133 @@ mod tests {
             assert!(z >= 0.1, "setpoint below the desk: z {z}");
         }
         assert!(s.counters().workspace >= 1);
+    }
+
+    /// The real arm (the sim desk's UR5) with a keep-out box around a point its elbow passes
+    /// on the way between two joint poses, and a workspace box for the tool point.
+    fn ur5_safety(start_q: [f64; 6], keep_out: Option<Aabb>, workspace: Aabb) -> Safety {
+        let ur5 = kubi_robot_model::scene::arm();
+        Safety::new(
+            SafetyConfig {
+                keep_out,
+                workspace,
+                ..SafetyConfig::default()
+            },
+            Box::new(move |q: &[f64; 6]| ur5.body_points_world(q)),
+            Setpoints {
+                arm: start_q,
+                gripper: 0.0,
+                neck: NeckPose::new(0.0, 0.5),
+            },
+        )
+    }
+
+    fn run_towards(s: &mut Safety, q: [f64; 6], ticks: u64) -> [f64; 6] {
+        let cmd = Command {
+            arm_joints: Some(q),
+            ..Default::default()
+        };
+        let mut last = s.setpoints().arm;
+        for k in 1..=ticks {
+            s.command(Mode::Teleop, &cmd, k * 8 * MS);
+            last = s.tick(k * 8 * MS).arm;
+        }
+        last
+    }
+
+    #[test]
+    fn the_keep_out_box_refuses_targets_and_stops_paths_that_bring_the_arm_body_into_it() {
+        use kubi_robot_model::scene::{HOME_Q, arm};
+        let ur5 = arm();
+        // Shoulder pan swung by 1 rad: the elbow (frame 2) moves; a box around where it ends.
+        let mut far = HOME_Q;
+        far[0] += 1.0;
+        let elbow = ur5.body_points_world(&far)[0];
+        assert!(
+            (ur5.body_points_world(&far)[7] - elbow).norm() > 0.2,
+            "the tool is elsewhere"
+        );
+        let around = |c: Vector3<f64>, h: f64| Aabb {
+            min: [c.x - h, c.y - h, c.z - h],
+            max: [c.x + h, c.y + h, c.z + h],
+        };
+        let boxed = around(elbow, 0.05);
+        assert!(!boxed.contains(&ur5.body_points_world(&HOME_Q)[0]));
+        // The target itself is refused.
+        let mut s = ur5_safety(HOME_Q, Some(boxed), Aabb::EVERYWHERE);
+        teleop(&mut s, 0);
+        s.tick(0);
+        let cmd = Command {
+            arm_joints: Some(far),
+            ..Default::default()
+        };
+        assert_eq!(
+            s.command(Mode::Teleop, &cmd, 0),
+            Verdict::Rejected(Rejection::Workspace)
+        );
+        // A box on the way (half the swing): the target is fine, the path stops short of it.
+        let mut half = HOME_Q;
+        half[0] += 0.5;
+        let on_the_way = around(ur5.body_points_world(&half)[0], 0.05);
+        let mut s = ur5_safety(HOME_Q, Some(on_the_way), Aabb::EVERYWHERE);
+        teleop(&mut s, 0);
+        s.tick(0);
+        let end = run_towards(&mut s, far, 200);
+        assert!(s.counters().workspace >= 1, "{:?}", s.counters());
+        assert!(
+            end[0] > HOME_Q[0] + 0.1 && end[0] < HOME_Q[0] + 0.5,
+            "{end:?}"
+        );
+        assert!(
+            ur5.body_points_world(&end)
+                .iter()
+                .all(|p| !on_the_way.contains(p))
+        );
+        // No keep-out box: the same path runs to its end.
+        let mut s = ur5_safety(HOME_Q, None, Aabb::EVERYWHERE);
+        teleop(&mut s, 0);
+        s.tick(0);
+        let end = run_towards(&mut s, far, 200);
+        assert!((end[0] - far[0]).abs() < 1e-9 && s.counters().workspace == 0);
+    }
+
+    #[test]
+    fn the_tool_stays_in_its_box_and_an_arm_outside_may_only_move_back_towards_it() {
+        use kubi_robot_model::scene::{HOME_Q, arm};
+        let ur5 = arm();
+        let tool = ur5.body_points_world(&HOME_Q)[ARM_BODY_POINTS - 1];
+        // A box whose +y face is 1 cm beside the tool at home.
+        let b = Aabb {
+            min: [tool.x - 1.0, tool.y - 1.0, tool.z - 1.0],
+            max: [tool.x + 1.0, tool.y + 0.01, tool.z + 1.0],
+        };
+        // Shoulder pan +0.3 rad moves the tool towards +y (the arm base is turned by π).
+        let mut out = HOME_Q;
+        out[0] += 0.3;
+        let t_out = ur5.body_points_world(&out)[ARM_BODY_POINTS - 1];
+        assert!(t_out.y > tool.y + 0.02, "{t_out:?}");
+        let mut s = ur5_safety(HOME_Q, None, b);
+        teleop(&mut s, 0);
+        s.tick(0);
+        let cmd = Command {
+            arm_joints: Some(out),
+            ..Default::default()
+        };
+        assert_eq!(
+            s.command(Mode::Teleop, &cmd, 0),
+            Verdict::Rejected(Rejection::Workspace)
+        );
+        // Started outside (at `out`): further out is refused on the way, back in is allowed.
+        let mut s = ur5_safety(out, None, b);
+        teleop(&mut s, 0);
+        s.tick(0);
+        let mut further = out;
+        further[0] += 0.2;
+        let before = s.setpoints().arm;
+        // The target is outside, so refused whole; the setpoints stay.
+        let e = run_towards(&mut s, further, 20);
+        assert_eq!(e, before);
+        let back = run_towards(&mut s, HOME_Q, 200);
+        assert!((back[0] - HOME_Q[0]).abs() < 1e-9, "{back:?}");
     }
 }

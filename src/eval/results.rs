@@ -74,6 +74,10 @@ pub struct TrialRecord {
     /// mode; absent if that state did not arrive.
     pub end_faults: Option<u32>,
     pub end_mode: Option<String>,
+    /// The safety layer's totals at the last tick (refusals by the joint limits and the
+    /// workspace/keep-out boxes, clamps, holds); absent in lines written before they were kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub end_safety: Option<kubi_protocol::messages::SafetyCounters>,
     pub counters: Counters,
     /// Policy mode's target steps at chunk switches and setpoint jerk
     /// (`kubi_robot::executor::smoothness`); absent in lines written before it was measured.
@@ -224,6 +228,7 @@ pub(crate) mod tests {
             lifted: true,
             end_faults: Some(0),
             end_mode: Some("Policy".into()),
+            end_safety: None,
             counters: Counters::default(),
             smoothness: None,
             wall_s: 3.5,

@@ -116,7 +116,9 @@ pub struct SafetyCounters {
     pub velocity_clamped: u64,
     /// Neck targets outside the neck's range (clamped).
     pub neck_clamped: u64,
-    /// Arm targets that would put the end effector below the desk surface (rejected).
+    /// Arm targets (rejected) and interpolated setpoints (stopped) outside the workspace: the
+    /// tool point below the desk surface or outside the workspace box, or a point of the arm's
+    /// body inside the keep-out box.
     pub workspace: u64,
     /// Times the watchdog switched to hold.
     pub watchdog_holds: u64,

@@ -503,6 +503,9 @@ pub fn ik_nearest_with(
     }
 }
 
+/// How many points [`Ur5::body_points_world`] gives (the TCP last).
+pub const ARM_BODY_POINTS: usize = 8;
+
 /// A UR5 placed in the world with a tool on its flange.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ur5 {
@@ -518,6 +521,27 @@ impl Ur5 {
     /// World → TCP at joints `q`.
     pub fn fk_world(&self, q: &[f64; 6]) -> Isometry3<f64> {
         self.base * forward(q) * self.tool
+    }
+
+    /// Points along the arm's body, world frame, for the safety layer's keep-out check: the
+    /// origins of DH frames 2–6 (elbow, wrist 1, wrist 2, wrist 3, flange), the midpoints of
+    /// the upper arm and the forearm (frames 1→2, 2→3), and last the TCP. The DH origins lie on
+    /// the joint axes, not on the links' surfaces: a keep-out box needs a margin of the links'
+    /// radius (~6 cm on a UR5).
+    pub fn body_points_world(&self, q: &[f64; 6]) -> [Vector3<f64>; ARM_BODY_POINTS] {
+        let f = forward_frames(q);
+        let at = |i: usize| (self.base * f[i]).translation.vector;
+        let tcp = (self.base * f[6] * self.tool).translation.vector;
+        [
+            at(2),
+            at(3),
+            at(4),
+            at(5),
+            at(6),
+            (at(1) + at(2)) / 2.0,
+            (at(2) + at(3)) / 2.0,
+            tcp,
+        ]
     }
 
     /// The flange pose (arm base frame) that puts the TCP at `tcp_world`.

@@ -456,6 +456,7 @@ impl Sim {
                 Ok(Box::new(SimCamera::new(&cam_sim, camera)?) as Box<dyn StereoCamera>)
             }),
             tool_pose: Arc::new(move |q: &[f64; 6]| ur5.fk_world(q)),
+            body_points: Arc::new(move |q: &[f64; 6]| ur5.body_points_world(q)),
             ik: Arc::new(move |tcp: &nalgebra::Isometry3<f64>, q: &[f64; 6]| ur5.ik_world(tcp, q)),
         }
     }
