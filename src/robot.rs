@@ -1,8 +1,8 @@
 //! `kubi robot --sim`: the robot agent alone with the simulated robot, until Ctrl-C or a
 //! duration. `kubi robot check --config FILE`: a look at the real devices the file names (the
-//! UR arm over RTDE, the Dynamixel neck), moving nothing. The agent does not run on real
-//! devices yet (the camera and gripper drivers are not built): anything but `--sim`, or a config
-//! naming a real device, is refused.
+//! UR arm over RTDE, the Dynamixel neck, the Robotiq gripper's URCap), moving nothing. The
+//! agent does not run on real devices yet (the camera's V4L2 capture is not built): anything
+//! but `--sim`, or a config naming a real device, is refused.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -10,7 +10,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use kubi_link::Link;
 use kubi_robot::agent::AgentCounters;
-use kubi_robot::config::{ArmBackend, NeckBackend, RobotConfig, TimeSetting};
+use kubi_robot::config::{ArmBackend, GripperBackend, NeckBackend, RobotConfig, TimeSetting};
 use kubi_robot::sim::{SimRobot, SimSetup};
 
 use crate::Stop;
@@ -40,9 +40,11 @@ pub struct RobotArgs {
 #[derive(Debug, Clone, clap::Subcommand)]
 pub enum RobotAction {
     /// Probe each real device robot.toml names ([arm] backend "ur", [neck] backend
-    /// "dynamixel") and print what it found: controller version, state rate, joints, safety
-    /// mode; servo models, modes, positions, hardware errors. Moves nothing, writes nothing to a
-    /// servo, sends no program. Not yet run against real hardware (docs/hardware.md).
+    /// "dynamixel", [gripper] backend "robotiq") and print what it found: controller version,
+    /// state rate, joints, safety mode; servo models, modes, positions, hardware errors; the
+    /// gripper's activation, position and fault registers. Moves nothing, writes nothing to a
+    /// servo or the gripper, sends no program. Not yet run against real hardware
+    /// (docs/hardware.md).
     Check {
         /// The robot's TOML configuration.
         #[arg(long)]
@@ -54,9 +56,12 @@ pub enum RobotAction {
 /// and what was found.
 pub fn check(path: &std::path::Path) -> Result<(RobotConfig, kubi_robot::drivers::CheckReport)> {
     let cfg = RobotConfig::from_file(path)?;
-    if matches!(cfg.arm, ArmBackend::Sim(_)) && matches!(cfg.neck, NeckBackend::Sim(_)) {
+    if matches!(cfg.arm, ArmBackend::Sim(_))
+        && matches!(cfg.neck, NeckBackend::Sim(_))
+        && matches!(cfg.gripper, GripperBackend::Sim(_))
+    {
         bail!(
-            "{} names no real device: add [arm] backend = \"ur\" or [neck] backend = \"dynamixel\" (docs/hardware.md)",
+            "{} names no real device: add [arm] backend = \"ur\", [neck] backend = \"dynamixel\" or [gripper] backend = \"robotiq\" (docs/hardware.md)",
             path.display()
         );
     }
@@ -90,11 +95,14 @@ pub async fn run(
         Some(p) => RobotConfig::from_file(p)?,
         None => RobotConfig::default(),
     };
-    if !matches!(cfg.arm, ArmBackend::Sim(_)) || !matches!(cfg.neck, NeckBackend::Sim(_)) {
+    if !matches!(cfg.arm, ArmBackend::Sim(_))
+        || !matches!(cfg.neck, NeckBackend::Sim(_))
+        || !matches!(cfg.gripper, GripperBackend::Sim(_))
+    {
         bail!(
-            "the config names real devices ([arm]/[neck] backend), but the agent runs only the \
-             simulated robot so far (the camera and gripper drivers are not built): `kubi robot \
-             check --config FILE` probes them"
+            "the config names real devices ([arm]/[neck]/[gripper] backend), but the agent runs \
+             only the simulated robot so far (the camera's V4L2 capture is not built, and the \
+             agent is not wired to the real drivers): `kubi robot check --config FILE` probes them"
         );
     }
     if a.lockstep {

@@ -142,3 +142,37 @@ fn kubi_robot_check_reads_a_ur_controller_and_names_what_it_cannot_reach() {
     assert!(!ok, "{text}");
     assert!(text.contains("kubi robot check"), "{text}");
 }
+
+/// `kubi robot check` reads a Robotiq gripper behind a (fake) URCap socket on loopback: its
+/// registers are printed, nothing is set (every line the fake saw is a `GET`); a gripper in
+/// fault is named and the command fails.
+#[test]
+fn kubi_robot_check_reads_the_gripper_and_sets_nothing() {
+    use kubi_robot::drivers::robotiq::fake::{FakeGripper, Faults};
+
+    let fake = FakeGripper::start(17, 5.0).unwrap();
+    let port = fake.addr.port();
+    let gripper =
+        format!("[gripper]\nbackend = \"robotiq\"\nhost = \"127.0.0.1\"\nport = {port}\n");
+    let config = write_config("gripper", &gripper);
+    let (ok, text) = kubi(&["robot", "check", "--config"], &config);
+    assert!(ok, "{text}");
+    assert!(
+        text.contains("gripper (Robotiq URCap): ACT 0, STA 0 (reset"),
+        "{text}"
+    );
+    assert!(text.contains("position 17 of 255"), "{text}");
+    let log = fake.snapshot().log;
+    assert!(
+        !log.is_empty() && log.iter().all(|l| l.starts_with("GET ")),
+        "{log:?}"
+    );
+
+    fake.set_faults(Faults {
+        flt: 0x0e,
+        ..Faults::default()
+    });
+    let (ok, text) = kubi(&["robot", "check", "--config"], &config);
+    assert!(!ok, "{text}");
+    assert!(text.contains("PROBLEM: fault 0x0e"), "{text}");
+}

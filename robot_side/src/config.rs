@@ -47,9 +47,9 @@
 //! stereo_baseline_m = 0.063
 //! ```
 //!
-//! Real devices (issue #14) are named by `[arm]` and `[neck]` with a `backend` (default
+//! Real devices (issue #14) are named by `[arm]`, `[neck]` and `[gripper]` with a `backend` (default
 //! `"sim"`). `kubi robot check` probes them; `kubi robot` itself still runs only the simulated
-//! robot (the camera and gripper drivers are not built):
+//! robot (the camera's V4L2 capture is not built, and the agent is not wired to these drivers):
 //!
 //! ```toml
 //! [arm]
@@ -61,6 +61,11 @@
 //! bus = { port = "/dev/ttyUSB0", baud = 1000000 }
 //! yaw = { id = 1, zero_ticks = 2048, min_rad = -1.2, max_rad = 1.2 }
 //! pitch = { id = 2, zero_ticks = 2048, direction = -1, min_rad = 0.0, max_rad = 1.2 }
+//! [gripper]
+//! backend = "robotiq"      # through the Robotiq URCap's socket on the controller (tcp 63352)
+//! host = "192.168.1.10"
+//! speed = 255              # 0–255, the gripper's units
+//! force = 100
 //! ```
 
 use std::path::Path;
@@ -123,6 +128,73 @@ pub struct RobotConfig {
     pub arm: ArmBackend,
     /// Which neck: the simulator's (default) or two Dynamixel servos.
     pub neck: NeckBackend,
+    /// Which gripper: the simulator's (default) or a Robotiq gripper through its URCap.
+    pub gripper: GripperBackend,
+}
+
+/// `[gripper]`: the gripper's backend.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(tag = "backend", rename_all = "lowercase")]
+pub enum GripperBackend {
+    /// The simulator's (the default).
+    Sim(SimSection),
+    /// A Robotiq gripper through the Robotiq URCap's socket on the UR controller
+    /// ([`crate::drivers::robotiq`]).
+    Robotiq(RobotiqSection),
+}
+
+impl Default for GripperBackend {
+    fn default() -> Self {
+        GripperBackend::Sim(SimSection {})
+    }
+}
+
+/// `[gripper]` with `backend = "robotiq"`.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotiqSection {
+    /// The UR controller's address (the URCap listens there).
+    pub host: std::net::IpAddr,
+    #[serde(default = "urcap_port")]
+    pub port: u16,
+    /// Finger speed and grip force, 0–255.
+    #[serde(default = "robotiq_speed")]
+    pub speed: u8,
+    #[serde(default = "robotiq_force")]
+    pub force: u8,
+    /// The position counts kubi's open (0) and closed (1) map onto.
+    #[serde(default)]
+    pub open_count: u8,
+    #[serde(default = "robotiq_closed")]
+    pub closed_count: u8,
+}
+
+fn urcap_port() -> u16 {
+    crate::drivers::robotiq::URCAP_PORT
+}
+fn robotiq_speed() -> u8 {
+    255
+}
+fn robotiq_force() -> u8 {
+    100
+}
+fn robotiq_closed() -> u8 {
+    255
+}
+
+impl RobotiqSection {
+    /// The driver's settings.
+    pub fn driver(&self) -> crate::drivers::robotiq::RobotiqConfig {
+        crate::drivers::robotiq::RobotiqConfig {
+            speed: self.speed,
+            force: self.force,
+            open_count: self.open_count,
+            closed_count: self.closed_count,
+            ..crate::drivers::robotiq::RobotiqConfig::new(std::net::SocketAddr::new(
+                self.host, self.port,
+            ))
+        }
+    }
 }
 
 /// `[workspace]`, `[keep_out]`: an axis-aligned box, world frame, metres.
@@ -290,6 +362,7 @@ impl Default for RobotConfig {
             model: RobotModel::desk(),
             arm: ArmBackend::default(),
             neck: NeckBackend::default(),
+            gripper: GripperBackend::default(),
         }
     }
 }
@@ -372,6 +445,11 @@ impl RobotConfig {
                     u.frequency, u.lookahead_s, u.gain, u.timeout_ms
                 )));
             }
+        }
+        if let GripperBackend::Robotiq(g) = &self.gripper {
+            g.driver()
+                .validate()
+                .map_err(|e| ConfigError::Invalid(format!("[gripper] robotiq: {e}")))?;
         }
         if let NeckBackend::Dynamixel(n) = &self.neck {
             n.validate()
@@ -507,6 +585,12 @@ mod tests {
         };
         assert_eq!((n.yaw.id, n.pitch.id, n.pitch.direction), (1, 2, -1));
         assert_eq!(n.bus.baud, 1_000_000);
+        let GripperBackend::Robotiq(g) = &c.gripper else {
+            panic!("{:?}", c.gripper)
+        };
+        let d = g.driver();
+        assert_eq!(d.addr.to_string(), "192.168.1.10:63352");
+        assert_eq!((d.speed, d.force, d.open_count, d.closed_count), (255, 100, 0, 255));
         let sim =
             RobotConfig::from_toml("[arm]\nbackend = \"sim\"\n[neck]\nbackend = \"sim\"").unwrap();
         assert_eq!(sim, RobotConfig::default());
@@ -514,6 +598,9 @@ mod tests {
         for bad in [
             "[arm]\nbackend = \"ur\"\nhost = \"10.0.0.2\"\nspeed = 1",
             "[arm]\nbackend = \"kuka\"",
+            "[gripper]\nbackend = \"robotiq\"\nhost = \"10.0.0.2\"\nopen_count = 255",
+            "[gripper]\nbackend = \"robotiq\"\nhost = \"10.0.0.2\"\nforce = 300",
+            "[gripper]\nbackend = \"robotiq\"\nhost = \"10.0.0.2\"\nwidth = 85",
             "[workspace]\nmin = [1.0, 0.0, 0.0]\nmax = [0.0, 1.0, 1.0]",
             "[keep_out]\nmin = [0.0, 0.0, 0.0]\nmax = [1.0, 1.0, nan]",
             "[keep_out]\nmin = [0.0, 0.0, 0.0]\nmax = [1.0, 1.0, 1.0]\nmargin = 0.1",

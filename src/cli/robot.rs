@@ -103,6 +103,34 @@ fn check(config: &std::path::Path) -> Result<()> {
             (Ok(_), _) => {}
         }
     }
+    if let Some(g) = &r.gripper {
+        match g {
+            Ok(p) => {
+                println!(
+                    "gripper (Robotiq URCap): ACT {}, STA {} ({}), position {} of 255, OBJ {}, FLT {:#04x}",
+                    p.act,
+                    p.sta,
+                    match p.sta {
+                        0 => "reset: kubi robot activates it, and the fingers move",
+                        1 => "activating",
+                        3 => "active",
+                        _ => "unknown",
+                    },
+                    p.pos,
+                    p.obj,
+                    p.flt
+                );
+                if p.flt != 0 {
+                    failed += 1;
+                    println!("  PROBLEM: fault {:#04x} (see the gripper's manual)", p.flt);
+                }
+            }
+            Err(e) => {
+                failed += 1;
+                println!("gripper (Robotiq URCap): FAILED: {e}");
+            }
+        }
+    }
     if failed > 0 {
         bail!("{failed} problem(s) found");
     }

@@ -9,18 +9,22 @@
 //!   split into two RGB eyes, the ZED factory calibration file, V4L2 stamps onto the robot's
 //!   clock (built; tested on frames the tests make; the V4L2 capture itself is not built).
 //!
+//! - [`robotiq`]: a Robotiq gripper through the Robotiq URCap's socket (tcp 63352) on the UR
+//!   controller (built; tested against a fake URCap socket only, never run on a real gripper).
+//!
 //! - [`check`]: `kubi robot check`, a look at each device `robot.toml` names, moving nothing.
 //!
-//! Not built yet (issue #14): the UVC camera's V4L2 capture, the gripper, and running the agent
+//! Not built yet (issue #14): the UVC camera's V4L2 capture, and running the agent
 //! on the backends `robot.toml` names (`kubi robot` runs only the simulated robot).
 //!
 //! Must not: limit motion (the safety layer does), or be reached but through the traits.
 
 pub mod dynamixel_neck;
+pub mod robotiq;
 pub mod ur;
 pub mod uvc;
 
-use crate::config::{ArmBackend, NeckBackend, RobotConfig};
+use crate::config::{ArmBackend, GripperBackend, NeckBackend, RobotConfig};
 
 /// What `kubi robot check` found: per device named in the config, its probe or why it failed
 /// (`None`: the device is the simulator's).
@@ -28,12 +32,14 @@ use crate::config::{ArmBackend, NeckBackend, RobotConfig};
 pub struct CheckReport {
     pub arm: Option<Result<ur::UrProbe, String>>,
     pub neck: Option<Result<[dynamixel_neck::ServoProbe; 2], String>>,
+    pub gripper: Option<Result<robotiq::RobotiqProbe, String>>,
 }
 
 /// State packages the arm's probe reads (0.1 s at 500 Hz).
 pub const CHECK_PACKAGES: usize = 50;
 
-/// Probe each real device of `cfg` ([`ur::probe`], [`dynamixel_neck::probe`]); nothing moves,
+/// Probe each real device of `cfg` ([`ur::probe`], [`dynamixel_neck::probe`],
+/// [`robotiq::probe`]); nothing moves,
 /// nothing is written to a servo, no program is sent.
 pub fn check(cfg: &RobotConfig) -> CheckReport {
     let arm = match &cfg.arm {
@@ -46,7 +52,11 @@ pub fn check(cfg: &RobotConfig) -> CheckReport {
         NeckBackend::Sim(_) => None,
         NeckBackend::Dynamixel(n) => Some(probe_neck(n)),
     };
-    CheckReport { arm, neck }
+    let gripper = match &cfg.gripper {
+        GripperBackend::Sim(_) => None,
+        GripperBackend::Robotiq(g) => Some(robotiq::probe(&g.driver()).map_err(|e| e.to_string())),
+    };
+    CheckReport { arm, neck, gripper }
 }
 
 #[cfg(feature = "dynamixel")]
