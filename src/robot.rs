@@ -1,8 +1,8 @@
 //! `kubi robot --sim`: the robot agent alone with the simulated robot, until Ctrl-C or a
 //! duration. `kubi robot check --config FILE`: a look at the real devices the file names (the
-//! UR arm over RTDE, the Dynamixel neck, the Robotiq gripper's URCap), moving nothing. The
-//! agent does not run on real devices yet (the camera's V4L2 capture is not built): anything
-//! but `--sim`, or a config naming a real device, is refused.
+//! UR arm over RTDE, the Dynamixel neck, the Robotiq gripper's URCap, the UVC camera's V4L2
+//! device), moving nothing. The agent does not run on real devices yet (it is not wired to the
+//! drivers): anything but `--sim`, or a config naming a real device, is refused.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -10,7 +10,9 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use kubi_link::Link;
 use kubi_robot::agent::AgentCounters;
-use kubi_robot::config::{ArmBackend, GripperBackend, NeckBackend, RobotConfig, TimeSetting};
+use kubi_robot::config::{
+    ArmBackend, CameraBackend, GripperBackend, NeckBackend, RobotConfig, TimeSetting,
+};
 use kubi_robot::sim::{SimRobot, SimSetup};
 
 use crate::Stop;
@@ -40,9 +42,10 @@ pub struct RobotArgs {
 #[derive(Debug, Clone, clap::Subcommand)]
 pub enum RobotAction {
     /// Probe each real device robot.toml names ([arm] backend "ur", [neck] backend
-    /// "dynamixel", [gripper] backend "robotiq") and print what it found: controller version,
-    /// state rate, joints, safety mode; servo models, modes, positions, hardware errors; the
-    /// gripper's activation, position and fault registers. Moves nothing, writes nothing to a
+    /// "dynamixel", [gripper] backend "robotiq", [camera] backend "uvc") and print what it
+    /// found: controller version, state rate, joints, safety mode; servo models, modes,
+    /// positions, hardware errors; the gripper's activation, position and fault registers; the
+    /// camera's driver and whether it captures and streams. Moves nothing, writes nothing to a
     /// servo or the gripper, sends no program. Not yet run against real hardware
     /// (docs/hardware.md).
     Check {
@@ -59,9 +62,10 @@ pub fn check(path: &std::path::Path) -> Result<(RobotConfig, kubi_robot::drivers
     if matches!(cfg.arm, ArmBackend::Sim(_))
         && matches!(cfg.neck, NeckBackend::Sim(_))
         && matches!(cfg.gripper, GripperBackend::Sim(_))
+        && matches!(cfg.camera, CameraBackend::Sim(_))
     {
         bail!(
-            "{} names no real device: add [arm] backend = \"ur\", [neck] backend = \"dynamixel\" or [gripper] backend = \"robotiq\" (docs/hardware.md)",
+            "{} names no real device: add [arm] backend = \"ur\", [neck] backend = \"dynamixel\", [gripper] backend = \"robotiq\" or [camera] backend = \"uvc\" (docs/hardware.md)",
             path.display()
         );
     }
@@ -98,11 +102,12 @@ pub async fn run(
     if !matches!(cfg.arm, ArmBackend::Sim(_))
         || !matches!(cfg.neck, NeckBackend::Sim(_))
         || !matches!(cfg.gripper, GripperBackend::Sim(_))
+        || !matches!(cfg.camera, CameraBackend::Sim(_))
     {
         bail!(
-            "the config names real devices ([arm]/[neck]/[gripper] backend), but the agent runs \
-             only the simulated robot so far (the camera's V4L2 capture is not built, and the \
-             agent is not wired to the real drivers): `kubi robot check --config FILE` probes them"
+            "the config names real devices ([arm]/[neck]/[gripper]/[camera] backend), but the \
+             agent runs only the simulated robot so far (it is not wired to the real drivers \
+             yet): `kubi robot check --config FILE` probes them"
         );
     }
     if a.lockstep {

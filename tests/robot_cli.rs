@@ -176,3 +176,20 @@ fn kubi_robot_check_reads_the_gripper_and_sets_nothing() {
     assert!(!ok, "{text}");
     assert!(text.contains("PROBLEM: fault 0x0e"), "{text}");
 }
+
+/// `kubi robot check` on a `[camera] backend = "uvc"` that is not a video device (`/dev/null`:
+/// the kernel refuses V4L2's VIDIOC_QUERYCAP) names it and fails; this machine has no V4L2
+/// device, so the capture itself is tested only on its error paths.
+#[test]
+fn kubi_robot_check_names_a_camera_device_that_is_not_v4l2() {
+    let camera = "[camera]\nbackend = \"uvc\"\ndevice = \"/dev/null\"\n";
+    let (ok, text) = kubi(
+        &["robot", "check", "--config"],
+        &write_config("camera", camera),
+    );
+    assert!(!ok, "{text}");
+    assert!(
+        text.contains("camera (UVC on V4L2): FAILED: /dev/null is not a V4L2 device"),
+        "{text}"
+    );
+}

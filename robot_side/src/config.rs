@@ -47,7 +47,7 @@
 //! stereo_baseline_m = 0.063
 //! ```
 //!
-//! Real devices (issue #14) are named by `[arm]`, `[neck]` and `[gripper]` with a `backend` (default
+//! Real devices (issue #14) are named by `[arm]`, `[neck]`, `[gripper]` and `[camera]` with a `backend` (default
 //! `"sim"`). `kubi robot check` probes them; `kubi robot` itself still runs only the simulated
 //! robot (the camera's V4L2 capture is not built, and the agent is not wired to these drivers):
 //!
@@ -66,6 +66,13 @@
 //! host = "192.168.1.10"
 //! speed = 255              # 0–255, the gripper's units
 //! force = 100
+//! [camera]
+//! backend = "uvc"          # a side-by-side UVC stereo camera (the ZED Mini) on V4L2
+//! device = "/dev/video0"
+//! width = 2560             # both eyes: 2 × 1280×720
+//! height = 720
+//! fps = 30
+//! # calibration = "/etc/kubi/SN12345.conf"   # the ZED's factory file (else 108°×57°, 63 mm)
 //! ```
 
 use std::path::Path;
@@ -130,6 +137,100 @@ pub struct RobotConfig {
     pub neck: NeckBackend,
     /// Which gripper: the simulator's (default) or a Robotiq gripper through its URCap.
     pub gripper: GripperBackend,
+    /// Which camera: the simulator's (default) or a UVC side-by-side stereo camera.
+    pub camera: CameraBackend,
+}
+
+/// `[camera]`: the stereo camera's backend.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(tag = "backend", rename_all = "lowercase")]
+pub enum CameraBackend {
+    /// The simulator's (the default).
+    Sim(SimSection),
+    /// A UVC side-by-side stereo camera on a V4L2 device (the ZED Mini: 2560×720 YUYV at 30 Hz;
+    /// [`crate::drivers::uvc`]).
+    Uvc(UvcSection),
+}
+
+impl Default for CameraBackend {
+    fn default() -> Self {
+        CameraBackend::Sim(SimSection {})
+    }
+}
+
+/// `[camera]` with `backend = "uvc"`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UvcSection {
+    /// The V4L2 device.
+    pub device: std::path::PathBuf,
+    /// The side-by-side frame, both eyes (the ZED Mini at HD: 2560×720).
+    #[serde(default = "uvc_width")]
+    pub width: u32,
+    #[serde(default = "uvc_height")]
+    pub height: u32,
+    #[serde(default = "uvc_fps")]
+    pub fps: u32,
+    /// The ZED's factory calibration (`SN<serial>.conf`): the intrinsics and the baseline for
+    /// this resolution. Without it: the paper's 108°×57° and `baseline_m`.
+    pub calibration: Option<std::path::PathBuf>,
+    #[serde(default = "uvc_baseline")]
+    pub baseline_m: f64,
+}
+
+fn uvc_width() -> u32 {
+    2560
+}
+fn uvc_height() -> u32 {
+    720
+}
+fn uvc_fps() -> u32 {
+    30
+}
+fn uvc_baseline() -> f64 {
+    kubi_protocol::geometry::STEREO_BASELINE_M
+}
+
+impl UvcSection {
+    /// The driver's settings, the calibration file read (an unreadable or incomplete file is
+    /// an error: a guess at the intrinsics would misplace every gaze label).
+    pub fn driver(&self) -> Result<crate::drivers::uvc::UvcConfig, ConfigError> {
+        use crate::drivers::uvc::{Resolution, SideBySide, ZedCalibration};
+        let frame = SideBySide {
+            width: self.width,
+            height: self.height,
+        };
+        let (eye_w, eye_h) = (frame.eye_width(), self.height);
+        let (intrinsics, baseline_m) = match &self.calibration {
+            Some(path) => {
+                let res = Resolution::for_eye(eye_w, eye_h).ok_or_else(|| {
+                    ConfigError::Invalid(format!(
+                        "[camera] a ZED calibration has no {eye_w}×{eye_h} per eye (2K, FHD, HD, VGA)"
+                    ))
+                })?;
+                let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+                    path: path.display().to_string(),
+                    source,
+                })?;
+                let c = ZedCalibration::parse(&text, res).map_err(|e| {
+                    ConfigError::Invalid(format!("[camera] {}: {e}", path.display()))
+                })?;
+                (c.left.intrinsics, c.baseline_m)
+            }
+            None => (
+                kubi_protocol::camera::Intrinsics::zed_mini(eye_w, eye_h),
+                self.baseline_m,
+            ),
+        };
+        Ok(crate::drivers::uvc::UvcConfig {
+            device: self.device.clone(),
+            frame,
+            fps: self.fps,
+            intrinsics,
+            baseline_m,
+            timeout: std::time::Duration::from_secs(1),
+        })
+    }
 }
 
 /// `[gripper]`: the gripper's backend.
@@ -363,6 +464,7 @@ impl Default for RobotConfig {
             arm: ArmBackend::default(),
             neck: NeckBackend::default(),
             gripper: GripperBackend::default(),
+            camera: CameraBackend::default(),
         }
     }
 }
@@ -443,6 +545,26 @@ impl RobotConfig {
                     "[arm] ur: frequency {} (1–500 Hz), lookahead_s {} (0.03–0.2), gain {} \
                      (100–2000), timeout_ms {} (1–60000)",
                     u.frequency, u.lookahead_s, u.gain, u.timeout_ms
+                )));
+            }
+        }
+        if let CameraBackend::Uvc(c) = &self.camera {
+            if c.width == 0
+                || c.height == 0
+                || !c.width.is_multiple_of(4)
+                || c.width > 8192
+                || c.height > 4096
+            {
+                return Err(ConfigError::Invalid(format!(
+                    "[camera] uvc: {}×{} must be two even eyes side by side (width a multiple of 4, \
+                     at most 8192×4096)",
+                    c.width, c.height
+                )));
+            }
+            if !((1..=120).contains(&c.fps) && c.baseline_m.is_finite() && c.baseline_m > 0.0) {
+                return Err(ConfigError::Invalid(format!(
+                    "[camera] uvc: fps {} (1–120), baseline_m {} (> 0)",
+                    c.fps, c.baseline_m
                 )));
             }
         }
@@ -590,7 +712,35 @@ mod tests {
         };
         let d = g.driver();
         assert_eq!(d.addr.to_string(), "192.168.1.10:63352");
-        assert_eq!((d.speed, d.force, d.open_count, d.closed_count), (255, 100, 0, 255));
+        assert_eq!(
+            (d.speed, d.force, d.open_count, d.closed_count),
+            (255, 100, 0, 255)
+        );
+        let CameraBackend::Uvc(cam) = &c.camera else {
+            panic!("{:?}", c.camera)
+        };
+        let d = cam.driver().unwrap();
+        assert_eq!(d.device, std::path::PathBuf::from("/dev/video0"));
+        assert_eq!((d.frame.width, d.frame.height, d.fps), (2560, 720, 30));
+        assert_eq!(
+            d.intrinsics,
+            kubi_protocol::camera::Intrinsics::zed_mini(1280, 720)
+        );
+        // A calibration file that is not there is an error, not a guess.
+        let missing = UvcSection {
+            calibration: Some("/nonexistent/SN1.conf".into()),
+            ..cam.clone()
+        };
+        assert!(matches!(missing.driver(), Err(ConfigError::Io { .. })));
+        let odd = UvcSection {
+            calibration: Some("/nonexistent/SN1.conf".into()),
+            width: 2000,
+            ..cam.clone()
+        };
+        assert!(
+            matches!(odd.driver(), Err(ConfigError::Invalid(_))),
+            "no ZED mode 1000×720"
+        );
         let sim =
             RobotConfig::from_toml("[arm]\nbackend = \"sim\"\n[neck]\nbackend = \"sim\"").unwrap();
         assert_eq!(sim, RobotConfig::default());
@@ -598,6 +748,9 @@ mod tests {
         for bad in [
             "[arm]\nbackend = \"ur\"\nhost = \"10.0.0.2\"\nspeed = 1",
             "[arm]\nbackend = \"kuka\"",
+            "[camera]\nbackend = \"uvc\"\ndevice = \"/dev/video0\"\nwidth = 2562",
+            "[camera]\nbackend = \"uvc\"\ndevice = \"/dev/video0\"\nfps = 0",
+            "[camera]\nbackend = \"uvc\"\ndevice = \"/dev/video0\"\nexposure = 3",
             "[gripper]\nbackend = \"robotiq\"\nhost = \"10.0.0.2\"\nopen_count = 255",
             "[gripper]\nbackend = \"robotiq\"\nhost = \"10.0.0.2\"\nforce = 300",
             "[gripper]\nbackend = \"robotiq\"\nhost = \"10.0.0.2\"\nwidth = 85",

@@ -131,6 +131,28 @@ fn check(config: &std::path::Path) -> Result<()> {
             }
         }
     }
+    if let Some(c) = &r.camera {
+        match c {
+            Ok(d) => {
+                println!(
+                    "camera (UVC on V4L2): {} ({}, {}): capture {}, streaming {}",
+                    d.card,
+                    d.driver,
+                    d.bus,
+                    if d.capture { "yes" } else { "no" },
+                    if d.streaming { "yes" } else { "no" }
+                );
+                if !(d.capture && d.streaming) {
+                    failed += 1;
+                    println!("  PROBLEM: kubi needs a capture device with mmap streaming");
+                }
+            }
+            Err(e) => {
+                failed += 1;
+                println!("camera (UVC on V4L2): FAILED: {e}");
+            }
+        }
+    }
     if failed > 0 {
         bail!("{failed} problem(s) found");
     }

@@ -5,16 +5,17 @@
 //! - [`dynamixel_neck`]: the neck on two Dynamixel X-series servos, Protocol 2.0 (built; tested
 //!   on the simulated servo bus only, never run on real servos).
 //!
-//! - [`uvc`]: the UVC stereo camera's frame path without the device — the side-by-side YUYV
-//!   split into two RGB eyes, the ZED factory calibration file, V4L2 stamps onto the robot's
-//!   clock (built; tested on frames the tests make; the V4L2 capture itself is not built).
+//! - [`uvc`]: the UVC stereo camera — the side-by-side YUYV split into two RGB eyes, the ZED
+//!   factory calibration file, V4L2 stamps onto the robot's clock, and `UvcCamera` on
+//!   [`v4l2`], the mmap streaming capture on the kernel's ioctl ABI (the frame path tested on
+//!   frames the tests make; the capture only on its error paths: never run on a device).
 //!
 //! - [`robotiq`]: a Robotiq gripper through the Robotiq URCap's socket (tcp 63352) on the UR
 //!   controller (built; tested against a fake URCap socket only, never run on a real gripper).
 //!
 //! - [`check`]: `kubi robot check`, a look at each device `robot.toml` names, moving nothing.
 //!
-//! Not built yet (issue #14): the UVC camera's V4L2 capture, and running the agent
+//! Not built yet (issue #14): running the agent
 //! on the backends `robot.toml` names (`kubi robot` runs only the simulated robot).
 //!
 //! Must not: limit motion (the safety layer does), or be reached but through the traits.
@@ -23,8 +24,9 @@ pub mod dynamixel_neck;
 pub mod robotiq;
 pub mod ur;
 pub mod uvc;
+pub mod v4l2;
 
-use crate::config::{ArmBackend, GripperBackend, NeckBackend, RobotConfig};
+use crate::config::{ArmBackend, CameraBackend, GripperBackend, NeckBackend, RobotConfig};
 
 /// What `kubi robot check` found: per device named in the config, its probe or why it failed
 /// (`None`: the device is the simulator's).
@@ -33,13 +35,14 @@ pub struct CheckReport {
     pub arm: Option<Result<ur::UrProbe, String>>,
     pub neck: Option<Result<[dynamixel_neck::ServoProbe; 2], String>>,
     pub gripper: Option<Result<robotiq::RobotiqProbe, String>>,
+    pub camera: Option<Result<v4l2::DeviceInfo, String>>,
 }
 
 /// State packages the arm's probe reads (0.1 s at 500 Hz).
 pub const CHECK_PACKAGES: usize = 50;
 
 /// Probe each real device of `cfg` ([`ur::probe`], [`dynamixel_neck::probe`],
-/// [`robotiq::probe`]); nothing moves,
+/// [`robotiq::probe`], [`v4l2::probe`]); nothing moves,
 /// nothing is written to a servo, no program is sent.
 pub fn check(cfg: &RobotConfig) -> CheckReport {
     let arm = match &cfg.arm {
@@ -56,7 +59,20 @@ pub fn check(cfg: &RobotConfig) -> CheckReport {
         GripperBackend::Sim(_) => None,
         GripperBackend::Robotiq(g) => Some(robotiq::probe(&g.driver()).map_err(|e| e.to_string())),
     };
-    CheckReport { arm, neck, gripper }
+    let camera = match &cfg.camera {
+        CameraBackend::Sim(_) => None,
+        CameraBackend::Uvc(c) => Some(
+            c.driver()
+                .map_err(|e| e.to_string())
+                .and_then(|d| v4l2::probe(&d.device).map_err(|e| e.to_string())),
+        ),
+    };
+    CheckReport {
+        arm,
+        neck,
+        gripper,
+        camera,
+    }
 }
 
 #[cfg(feature = "dynamixel")]

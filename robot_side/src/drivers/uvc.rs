@@ -17,15 +17,21 @@
 //!   rad) for the resolution in use (`2K` 2208×1242, `FHD` 1920×1080, `HD` 1280×720, `VGA`
 //!   672×376 per eye).
 //!
-//! Not built: the V4L2 mmap streaming capture itself (no device or V4L2 virtual device on these
-//! machines; the crate is to be chosen by measurement on one), and the camera's place in
-//! `robot.toml`. None of this has run against a real ZED Mini.
+//! [`UvcCamera`] puts it together as a [`StereoCamera`]: the V4L2 mmap capture
+//! ([`super::v4l2`]), the split, the buffer's stamp on the robot's clock (the clock pair re-taken
+//! every [`CLOCK_PAIR_EVERY`] frames), the neck pose at that stamp ([`NeckAt`]), the intrinsics;
+//! dropped frames (sequence gaps) and corrupt or short buffers are counted ([`UvcStats`]).
+//! `robot.toml`'s `[camera] backend = "uvc"` names it. **None of this has run against a real
+//! ZED Mini or any V4L2 device** (none here, and no V4L2 virtual device).
 //!
 //! Must not: panic on any buffer or file content, allocate per frame once the images exist, or
 //! know what the frames are for.
 
 use kubi_protocol::camera::Intrinsics;
 use kubi_protocol::jpeg::RgbImage;
+use kubi_protocol::messages::NeckPose;
+
+use crate::hardware::{HwError, StereoCamera, StereoImage};
 
 /// A frame the split cannot use.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -361,6 +367,148 @@ impl ClockMap {
             self.robot_ns
                 .saturating_sub(self.monotonic_ns - monotonic_ns)
         }
+    }
+}
+
+/// Where the neck was at a robot-clock time (ns): the camera stamps each frame with the head's
+/// pose at its exposure. The agent's neck reading, kept over the last frames, answers it.
+pub type NeckAt = std::sync::Arc<dyn Fn(u64) -> NeckPose + Send + Sync>;
+
+/// The ZED Mini (or any side-by-side UVC stereo camera) on a V4L2 device.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UvcConfig {
+    pub device: std::path::PathBuf,
+    /// The side-by-side frame (both eyes): 2560×720 for the ZED Mini at HD.
+    pub frame: SideBySide,
+    pub fps: u32,
+    /// Each eye's intrinsics and the baseline: from the ZED's factory file, or given.
+    pub intrinsics: Intrinsics,
+    pub baseline_m: f64,
+    /// The longest wait for a frame.
+    pub timeout: std::time::Duration,
+}
+
+/// What the camera has done.
+#[derive(Debug, Default)]
+pub struct UvcStats {
+    pub frames: std::sync::atomic::AtomicU64,
+    /// Frames the driver skipped (gaps in the buffers' sequence numbers).
+    pub dropped: std::sync::atomic::AtomicU64,
+    /// Buffers the driver flagged as corrupt, or too short for the frame: not used.
+    pub bad: std::sync::atomic::AtomicU64,
+}
+
+/// Re-take the monotonic ↔ robot clock pair this often (frames): NTP slews the robot's clock.
+pub const CLOCK_PAIR_EVERY: u64 = 300;
+
+/// The robot's clock now, ns since the UNIX epoch.
+fn unix_now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
+/// A V4L2 capture of side-by-side YUYV as a [`StereoCamera`]: each frame is split into the two
+/// eyes, stamped with its V4L2 capture time on the robot's clock, and given the neck pose at
+/// that time.
+pub struct UvcCamera {
+    cfg: UvcConfig,
+    capture: super::v4l2::Capture,
+    eyes: [RgbImage; 2],
+    clock: ClockMap,
+    neck_at: NeckAt,
+    last_sequence: Option<u32>,
+    stats: std::sync::Arc<UvcStats>,
+}
+
+impl std::fmt::Debug for UvcCamera {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("UvcCamera")
+            .field("cfg", &self.cfg)
+            .field("capture", &self.capture)
+            .finish_non_exhaustive()
+    }
+}
+
+impl UvcCamera {
+    /// Open the device and start streaming.
+    pub fn open(cfg: UvcConfig, neck_at: NeckAt) -> Result<Self, HwError> {
+        let eyes = cfg
+            .frame
+            .images()
+            .map_err(|e| HwError::new("camera", e.to_string()))?;
+        let capture =
+            super::v4l2::Capture::open(&cfg.device, cfg.frame.width, cfg.frame.height, cfg.fps)
+                .map_err(|e| HwError::new("camera", e.to_string()))?;
+        Ok(UvcCamera {
+            cfg,
+            capture,
+            eyes,
+            clock: ClockMap {
+                monotonic_ns: super::v4l2::monotonic_now_ns(),
+                robot_ns: unix_now_ns(),
+            },
+            neck_at,
+            last_sequence: None,
+            stats: std::sync::Arc::default(),
+        })
+    }
+
+    pub fn stats(&self) -> &std::sync::Arc<UvcStats> {
+        &self.stats
+    }
+
+    pub fn format(&self) -> &super::v4l2::StreamFormat {
+        self.capture.format()
+    }
+}
+
+impl StereoCamera for UvcCamera {
+    fn capture(&mut self) -> Result<StereoImage, HwError> {
+        use std::sync::atomic::Ordering;
+        let err = |e: String| HwError::new("camera", e);
+        if self.stats.frames.load(Ordering::Relaxed).is_multiple_of(CLOCK_PAIR_EVERY) {
+            self.clock = ClockMap {
+                monotonic_ns: super::v4l2::monotonic_now_ns(),
+                robot_ns: unix_now_ns(),
+            };
+        }
+        let stride = self.capture.format().bytes_per_line as usize;
+        let frame = self
+            .capture
+            .next_frame(self.cfg.timeout)
+            .map_err(|e| err(e.to_string()))?;
+        if let Some(last) = self.last_sequence {
+            let gap = frame.sequence.wrapping_sub(last).saturating_sub(1);
+            self.stats
+                .dropped
+                .fetch_add(u64::from(gap), Ordering::Relaxed);
+        }
+        self.last_sequence = Some(frame.sequence);
+        if frame.error {
+            self.stats.bad.fetch_add(1, Ordering::Relaxed);
+            return Err(err(format!(
+                "frame {} flagged corrupt by the driver",
+                frame.sequence
+            )));
+        }
+        let stamp_ns = frame
+            .monotonic_ns
+            .map_or_else(unix_now_ns, |m| self.clock.to_robot_ns(m));
+        if let Err(e) = self.cfg.frame.split(frame.data, stride, &mut self.eyes) {
+            self.stats.bad.fetch_add(1, Ordering::Relaxed);
+            return Err(err(e.to_string()));
+        }
+        self.stats.frames.fetch_add(1, Ordering::Relaxed);
+        let [left, right] = &self.eyes;
+        Ok(StereoImage {
+            left: left.clone(),
+            right: right.clone(),
+            intrinsics: self.cfg.intrinsics,
+            baseline_m: self.cfg.baseline_m,
+            neck: (self.neck_at)(stamp_ns),
+            stamp_ns,
+        })
     }
 }
 
