@@ -97,6 +97,12 @@ pub struct AgentConfig {
     pub max_ticks: Option<u64>,
     /// The served policy that drives the robot in [`Mode::Policy`]; `None`: policy mode holds.
     pub policy: Option<PolicyClient>,
+    /// Paced time: run the control thread under `SCHED_FIFO` at this priority (1–99) where
+    /// the OS allows it (a warning where it does not); `None`: normal priority.
+    pub realtime_priority: Option<u8>,
+    /// Paced time: the part of each control period spun rather than slept
+    /// ([`crate::pacing::Pacer`]); 0: sleep the whole wait.
+    pub control_spin: Duration,
 }
 
 /// Which policy server the agent asks in policy mode, and how.
@@ -150,6 +156,8 @@ impl Default for AgentConfig {
             safety: SafetyConfig::default(),
             max_ticks: None,
             policy: None,
+            realtime_priority: None,
+            control_spin: Duration::ZERO,
         }
     }
 }
@@ -467,6 +475,12 @@ pub async fn start(cfg: AgentConfig, link: &Link, hw: Hardware) -> Result<AgentH
     let control_thread = std::thread::Builder::new()
         .name("kubi-control".to_owned())
         .spawn(move || {
+            if let (TimeMode::Paced, Some(p)) = (cfg.time, cfg.realtime_priority) {
+                match crate::pacing::promote_current_thread(p) {
+                    Ok(()) => tracing::info!(priority = p, "control thread at SCHED_FIFO"),
+                    Err(e) => tracing::warn!("{e}"),
+                }
+            }
             let mut ctl = Control {
                 cfg,
                 arm,
@@ -560,7 +574,7 @@ impl Control {
         if self.cfg.policy.as_ref().is_some_and(|p| p.start_in_policy) {
             safety.set_mode(Mode::Policy, t0);
         }
-        let wall_start = std::time::Instant::now();
+        let pacer = crate::pacing::Pacer::new(Duration::from_nanos(dt_ns), self.cfg.control_spin);
         while !self.stop.load(Ordering::Relaxed) {
             if self.cfg.max_ticks.is_some_and(|m| step >= m) {
                 break;
@@ -643,15 +657,9 @@ impl Control {
             step += 1;
             self.stats.ticks.fetch_add(1, Ordering::Relaxed);
             self.clock.advance(dt_ns)?;
-            if self.cfg.time == TimeMode::Paced {
-                // Hold the period against the wall clock (the sim clock only steps physics).
-                let due = wall_start + Duration::from_nanos(step * dt_ns);
-                let now_wall = std::time::Instant::now();
-                if due > now_wall {
-                    std::thread::sleep(due - now_wall);
-                } else if now_wall - due > Duration::from_nanos(dt_ns) {
-                    self.stats.overruns.fetch_add(1, Ordering::Relaxed);
-                }
+            if self.cfg.time == TimeMode::Paced && pacer.wait(step).overrun {
+                // The period held against the wall clock (the sim clock only steps physics).
+                self.stats.overruns.fetch_add(1, Ordering::Relaxed);
             }
         }
         Ok(())

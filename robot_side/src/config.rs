@@ -14,6 +14,8 @@
 //! max_joint_accel = 5.0    # rad/s², a hold's deceleration and the ramp on resume (arm)
 //! neck_max_accel = 20.0    # rad/s², the same for the neck
 //! min_tool_z_above_desk = 0.01  # m: the tool point never goes lower than desk top + this
+//! # realtime_priority = 80  # the control thread under SCHED_FIFO (1–99) where allowed; real arms
+//! # control_spin_us = 200   # the end of each control period spun, not slept (0: sleep it all)
 //!
 //! # The tool point stays in this box (world, m). Default: the sim desk's, from its near edge
 //! # −15 cm to its far edge +10 cm, its right edge −15 cm to its left edge +5 cm, up to 60 cm
@@ -124,6 +126,10 @@ pub struct RobotConfig {
     pub max_joint_accel: f64,
     pub neck_max_accel: f64,
     pub min_tool_z_above_desk: f64,
+    /// The control thread under `SCHED_FIFO` at this priority (1–99); absent: normal priority.
+    pub realtime_priority: Option<u8>,
+    /// The end of each control period spun rather than slept, µs.
+    pub control_spin_us: u32,
     /// The tool point's box (default [`RobotConfig::default_workspace`]).
     pub workspace: Option<BoxSection>,
     /// The box the arm's body stays out of (default [`RobotConfig::default_keep_out`]).
@@ -457,6 +463,8 @@ impl Default for RobotConfig {
             max_joint_accel: 5.0,
             neck_max_accel: 20.0,
             min_tool_z_above_desk: 0.01,
+            realtime_priority: None,
+            control_spin_us: 0,
             workspace: None,
             keep_out: None,
             link: LinkSection::default(),
@@ -530,6 +538,21 @@ impl RobotConfig {
         }
         if let Some(b) = &self.workspace {
             b.aabb("workspace")?;
+        }
+        if self
+            .realtime_priority
+            .is_some_and(|p| !(1..=99).contains(&p))
+        {
+            return Err(ConfigError::Invalid(format!(
+                "realtime_priority must be 1–99 (got {:?})",
+                self.realtime_priority
+            )));
+        }
+        if f64::from(self.control_spin_us) * 1e-6 >= 1.0 / self.state_hz {
+            return Err(ConfigError::Invalid(format!(
+                "control_spin_us {} is not shorter than the control period",
+                self.control_spin_us
+            )));
         }
         if let Some(b) = &self.keep_out {
             b.aabb("keep_out")?;
@@ -652,6 +675,8 @@ impl RobotConfig {
             },
             max_ticks: None,
             policy: None,
+            realtime_priority: self.realtime_priority,
+            control_spin: std::time::Duration::from_micros(u64::from(self.control_spin_us)),
         }
     }
 
@@ -748,6 +773,8 @@ mod tests {
         for bad in [
             "[arm]\nbackend = \"ur\"\nhost = \"10.0.0.2\"\nspeed = 1",
             "[arm]\nbackend = \"kuka\"",
+            "realtime_priority = 0",
+            "control_spin_us = 9000",
             "[camera]\nbackend = \"uvc\"\ndevice = \"/dev/video0\"\nwidth = 2562",
             "[camera]\nbackend = \"uvc\"\ndevice = \"/dev/video0\"\nfps = 0",
             "[camera]\nbackend = \"uvc\"\ndevice = \"/dev/video0\"\nexposure = 3",

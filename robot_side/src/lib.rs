@@ -13,15 +13,17 @@
 //! [`agent`] (the control loop and camera thread on the link, and the policy client),
 //! [`executor`] (policy replies → commands: temporal ensemble, IK), [`sim`] (the MuJoCo backend, feature `sim`, on by
 //! default).
-//! Real drivers ([`drivers`]): the UR arm over RTDE is built and tested against a fake controller
-//! (never run on a real one); the Dynamixel neck and the UVC stereo camera are **not built yet**,
-//! and `kubi robot` does not select a real backend yet.
+//! Real drivers ([`drivers`]): the UR arm over RTDE, the Dynamixel neck, the Robotiq gripper and
+//! the UVC stereo camera are built and tested against fakes of their devices' protocols (never
+//! run on real hardware); `kubi robot` does not run the agent on them yet. [`pacing`] holds the
+//! control period (and takes real-time priority where allowed).
 
 pub mod agent;
 pub mod config;
 pub mod drivers;
 pub mod executor;
 pub mod hardware;
+pub mod pacing;
 pub mod safety;
 #[cfg(feature = "sim")]
 pub mod sim;

@@ -250,6 +250,18 @@ impl RtdeClient {
         self.latest.take().ok_or(RtdeError::NoData(timeout))
     }
 
+    /// The newest state package that arrived since the last one taken, without waiting
+    /// (`None`: nothing new). For a loop paced by its own clock: it must not also wait for the
+    /// controller's next package, or the two clocks add up.
+    pub fn try_receive(&mut self) -> Result<Option<Outputs>, RtdeError> {
+        if !self.started {
+            return Err(RtdeError::NotStarted);
+        }
+        self.poll()?;
+        self.drain_framer(None)?;
+        Ok(self.latest.take())
+    }
+
     /// Text messages received since the last call.
     pub fn take_messages(&mut self) -> Vec<TextMessage> {
         self.messages.drain(..).collect()

@@ -253,6 +253,8 @@ pub struct UrArm {
     config: UrConfig,
     seq: i32,
     last: UrState,
+    /// When the newest state package arrived.
+    last_rx: Instant,
     /// The newest error or exception the controller reported in a text message.
     last_alarm: Option<TextMessage>,
 }
@@ -287,6 +289,7 @@ impl UrArm {
             seq: last.acted_seq,
             config,
             last,
+            last_rx: Instant::now(),
             last_alarm: None,
         };
         // Hold where the arm is before the program runs: its first servoj target is here.
@@ -356,8 +359,15 @@ impl UrArm {
 
     fn receive(&mut self) -> Result<UrState, UrError> {
         let o = self.client.receive(self.config.timeout);
-        // The controller's text messages go to the log whatever the read gave: they say why
-        // it stopped.
+        self.log_messages();
+        self.last = UrState::from_values(&o?.values).ok_or(UrError::BadState)?;
+        self.last_rx = Instant::now();
+        Ok(self.last)
+    }
+
+    /// The controller's text messages go to the log whatever a read gave: they say why it
+    /// stopped.
+    fn log_messages(&mut self) {
         for t in self.client.take_messages() {
             match t.level {
                 Level::Exception | Level::Error => {
@@ -370,8 +380,6 @@ impl UrArm {
                 _ => tracing::info!(source = %t.source, "UR controller: {}", t.message),
             }
         }
-        self.last = UrState::from_values(&o?.values).ok_or(UrError::BadState)?;
-        Ok(self.last)
     }
 
     /// A fault's text, with the controller's newest alarm when it sent one.
@@ -388,8 +396,29 @@ fn hw(e: impl std::fmt::Display) -> HwError {
 }
 
 impl Arm for UrArm {
+    /// The newest state package since the last read, or, when none has come since (the
+    /// control loop and the controller run at about the same rate, out of phase), the last
+    /// one — never waiting for the next: the loop keeps its own period. No package for longer
+    /// than the config's timeout is an error (the controller is gone).
     fn read(&mut self) -> Result<ArmReading, HwError> {
-        let s = self.receive().map_err(hw)?;
+        let s = match self.client.try_receive().map_err(hw)? {
+            Some(o) => {
+                self.log_messages();
+                self.last = UrState::from_values(&o.values)
+                    .ok_or(UrError::BadState)
+                    .map_err(hw)?;
+                self.last_rx = Instant::now();
+                self.last
+            }
+            None if self.last_rx.elapsed() > self.config.timeout => {
+                // Silent for too long: wait the timeout once more, then give up.
+                self.receive().map_err(hw)?
+            }
+            None => {
+                self.log_messages();
+                self.last
+            }
+        };
         if let Some(f) = s.fault() {
             return Err(HwError::new("arm", self.fault_text(f)));
         }
@@ -417,27 +446,45 @@ impl Drop for UrArm {
     }
 }
 
-#[cfg(test)]
-mod tests {
+/// A fake UR controller for tests and benches (feature `test-support`): the RTDE fake
+/// (`kubi_rtde::fake`) with an emulation of kubi's servo program, and a listener on the
+/// secondary interface that starts the emulation when the program's text arrives.
+#[cfg(any(test, feature = "test-support"))]
+pub mod fake {
     use std::io::Read;
-    use std::net::TcpListener;
+    use std::net::{SocketAddr, TcpListener};
     use std::sync::{Arc, Mutex};
+    use std::time::Duration;
 
+    use kubi_rtde::Value;
     use kubi_rtde::fake::{FakeConfig, FakeController, Variables};
-    use kubi_rtde::modes::{RUNTIME_STATE_STOPPED, SAFETY_MODE_PROTECTIVE_STOP};
+    use kubi_rtde::modes::{RUNTIME_STATE_PLAYING, RUNTIME_STATE_STOPPED, SAFETY_MODE_NORMAL};
 
-    use super::*;
+    use super::{MODE_END, MODE_SERVO, PROGRAM_ENDED, PROGRAM_RUNNING, UrConfig};
+
+    fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+        m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
 
     /// A fake UR: the RTDE fake with an emulation of [`SERVO_SCRIPT`], and a listener on the
     /// secondary interface that starts the emulation when the program text arrives.
-    struct FakeUr {
-        rtde: FakeController,
-        script_addr: SocketAddr,
-        received: Arc<Mutex<Vec<String>>>,
+    pub struct FakeUr {
+        pub rtde: FakeController,
+        pub script_addr: SocketAddr,
+        /// Every program text received on the secondary interface.
+        pub received: Arc<Mutex<Vec<String>>>,
+    }
+
+    impl std::fmt::Debug for FakeUr {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.debug_struct("FakeUr")
+                .field("script_addr", &self.script_addr)
+                .finish_non_exhaustive()
+        }
     }
 
     /// Joint speed limit of the emulated servo (the UR5's 180°/s).
-    const MAX_QD: f64 = std::f64::consts::PI;
+    pub const MAX_QD: f64 = std::f64::consts::PI;
 
     fn reg_f(v: &Variables, i: usize) -> f64 {
         v.get(&format!("input_double_register_{i}"))
@@ -451,13 +498,14 @@ mod tests {
     }
 
     impl FakeUr {
-        fn spawn(q0: [f64; 6]) -> FakeUr {
-            let rtde = FakeController::spawn(FakeConfig::default()).unwrap();
+        /// A fake UR at joints `q0`, its program not running until kubi sends it.
+        pub fn spawn(q0: [f64; 6]) -> std::io::Result<FakeUr> {
+            let rtde = FakeController::spawn(FakeConfig::default())?;
             rtde.set_var("actual_q", Value::Vector6d(q0));
             rtde.set_var("runtime_state", Value::Uint32(RUNTIME_STATE_STOPPED)); // stopped until the program comes
             let received = Arc::new(Mutex::new(Vec::<String>::new()));
-            let listener = TcpListener::bind("127.0.0.1:0").unwrap();
-            let script_addr = listener.local_addr().unwrap();
+            let listener = TcpListener::bind("127.0.0.1:0")?;
+            let script_addr = listener.local_addr()?;
             let started = Arc::new(Mutex::new(false));
             {
                 let (received, started) = (received.clone(), started.clone());
@@ -470,9 +518,9 @@ mod tests {
                             .trim_start_matches(|c: char| c == '#' || c.is_whitespace())
                             .contains("def kubi_servo():")
                         {
-                            *started.lock().unwrap() = true;
+                            *lock(&started) = true;
                         }
-                        received.lock().unwrap().push(text);
+                        lock(&received).push(text);
                     }
                 });
             }
@@ -481,8 +529,8 @@ mod tests {
             let mut last_seq = None::<i32>;
             let mut silent_s = 0.0;
             rtde.set_script(Box::new(move |v, dt| {
-                if !running && *started.lock().unwrap() {
-                    *started.lock().unwrap() = false;
+                if !running && *lock(&started) {
+                    *lock(&started) = false;
                     running = true;
                     silent_s = 0.0;
                     v.insert("runtime_state".into(), Value::Uint32(RUNTIME_STATE_PLAYING));
@@ -527,14 +575,15 @@ mod tests {
                 }
                 v.insert("actual_qd".into(), Value::Vector6d(qd));
             }));
-            FakeUr {
+            Ok(FakeUr {
                 rtde,
                 script_addr,
                 received,
-            }
+            })
         }
 
-        fn config(&self) -> UrConfig {
+        /// The driver's settings for this fake (500 Hz).
+        pub fn config(&self) -> UrConfig {
             UrConfig {
                 rtde: self.rtde.addr(),
                 script: self.script_addr,
@@ -545,12 +594,22 @@ mod tests {
             }
         }
     }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::net::TcpListener;
+
+    use kubi_rtde::modes::{RUNTIME_STATE_STOPPED, SAFETY_MODE_PROTECTIVE_STOP};
+
+    use super::fake::FakeUr;
+    use super::*;
 
     const Q0: [f64; 6] = [0.0, -1.57, 1.57, -1.57, -1.57, 0.0];
 
     #[test]
     fn a_probe_reads_the_arm_without_sending_a_program_or_a_setpoint() {
-        let f = FakeUr::spawn(Q0);
+        let f = FakeUr::spawn(Q0).unwrap();
         let p = probe(&f.config(), 20).unwrap();
         assert_eq!(p.state.q, Q0);
         assert_eq!(p.packages, 20);
@@ -575,7 +634,7 @@ mod tests {
 
     #[test]
     fn it_starts_the_program_holds_then_follows_a_trajectory() {
-        let f = FakeUr::spawn(Q0);
+        let f = FakeUr::spawn(Q0).unwrap();
         let mut arm = UrArm::connect(f.config()).unwrap();
         // The repository's program went over the secondary interface, whole.
         let sent = f.received.lock().unwrap().clone();
@@ -583,17 +642,20 @@ mod tests {
         assert_eq!(sent[0].trim_end(), SERVO_SCRIPT.trim_end());
         let r = arm.read().unwrap();
         assert_eq!(r.q, Q0, "held where it was");
-        // A 1 s sine on joint 0 (0.2 rad, slower than the speed limit), at the loop's rate.
+        // A 1 s sine on joint 0 (0.2 rad, slower than the speed limit), paced at 500 Hz as the
+        // agent's control thread is (a read never waits for the controller's next package).
         let t0 = Instant::now();
+        let pacer = crate::pacing::Pacer::starting_at(t0, Duration::from_millis(2), Duration::ZERO);
         let (mut lo, mut hi, mut n) = (0.0f64, 0.0f64, 0);
         while t0.elapsed() < Duration::from_secs(1) {
+            n += 1;
+            pacer.wait(n);
             let t = t0.elapsed().as_secs_f64();
             let mut q = Q0;
             q[0] = 0.2 * (2.0 * std::f64::consts::PI * t).sin();
             arm.set_target(&q).unwrap();
             let r = arm.read().unwrap();
             (lo, hi) = (lo.min(r.q[0]), hi.max(r.q[0]));
-            n += 1;
         }
         assert!(n > 50, "{n} cycles");
         // It followed both ways (the bound leaves room for the fake's scheduler under load)…
@@ -603,6 +665,7 @@ mod tests {
         q[3] += 0.1;
         let deadline = Instant::now() + Duration::from_secs(2);
         loop {
+            std::thread::sleep(Duration::from_millis(2));
             arm.set_target(&q).unwrap();
             if arm.read().unwrap().q == q {
                 break;
@@ -624,7 +687,7 @@ mod tests {
 
     #[test]
     fn silence_stops_the_program_and_reads_become_a_fault() {
-        let f = FakeUr::spawn(Q0);
+        let f = FakeUr::spawn(Q0).unwrap();
         let mut arm = UrArm::connect(f.config()).unwrap();
         let mut q = Q0;
         q[1] += 0.05;
@@ -634,6 +697,7 @@ mod tests {
         std::thread::sleep(Duration::from_millis(300));
         let deadline = Instant::now() + Duration::from_secs(2);
         let err = loop {
+            std::thread::sleep(Duration::from_millis(2));
             match arm.read() {
                 Err(e) => break e,
                 Ok(_) => assert!(Instant::now() < deadline, "the watchdog never fired"),
@@ -659,7 +723,7 @@ mod tests {
 
     #[test]
     fn a_protective_stop_is_a_fault_that_names_it_and_what_the_controller_said() {
-        let f = FakeUr::spawn(Q0);
+        let f = FakeUr::spawn(Q0).unwrap();
         let mut arm = UrArm::connect(f.config()).unwrap();
         arm.read().unwrap();
         assert!(arm.last_alarm().is_none());
@@ -674,6 +738,7 @@ mod tests {
             .set_var("safety_mode", Value::Int32(SAFETY_MODE_PROTECTIVE_STOP));
         let deadline = Instant::now() + Duration::from_secs(2);
         let err = loop {
+            std::thread::sleep(Duration::from_millis(2));
             arm.set_target(&Q0).unwrap();
             match arm.read() {
                 Err(e) => break e,
@@ -714,7 +779,7 @@ mod tests {
 
     #[test]
     fn a_controller_without_the_program_is_a_clear_start_up_error() {
-        let f = FakeUr::spawn(Q0);
+        let f = FakeUr::spawn(Q0).unwrap();
         // The secondary interface swallows the program but nothing runs it.
         let dead = TcpListener::bind("127.0.0.1:0").unwrap();
         let mut cfg = f.config();

@@ -467,7 +467,12 @@ impl StereoCamera for UvcCamera {
     fn capture(&mut self) -> Result<StereoImage, HwError> {
         use std::sync::atomic::Ordering;
         let err = |e: String| HwError::new("camera", e);
-        if self.stats.frames.load(Ordering::Relaxed).is_multiple_of(CLOCK_PAIR_EVERY) {
+        if self
+            .stats
+            .frames
+            .load(Ordering::Relaxed)
+            .is_multiple_of(CLOCK_PAIR_EVERY)
+        {
             self.clock = ClockMap {
                 monotonic_ns: super::v4l2::monotonic_now_ns(),
                 robot_ns: unix_now_ns(),
