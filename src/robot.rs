@@ -1,8 +1,9 @@
 //! `kubi robot --sim`: the robot agent alone with the simulated robot, until Ctrl-C or a
 //! duration. `kubi robot check --config FILE`: a look at the real devices the file names (the
 //! UR arm over RTDE, the Dynamixel neck, the Robotiq gripper's URCap, the UVC camera's V4L2
-//! device), moving nothing. The agent does not run on real devices yet (it is not wired to the
-//! drivers): anything but `--sim`, or a config naming a real device, is refused.
+//! device), moving nothing. `kubi robot --config FILE` with every device real runs the agent on
+//! them (`kubi_robot::real`: never run on hardware; a mix of simulated and real devices is
+//! refused).
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -22,7 +23,9 @@ use crate::Stop;
 pub struct RobotArgs {
     #[command(subcommand)]
     pub action: Option<RobotAction>,
-    /// Use the MuJoCo simulated robot (the only backend built so far).
+    /// Use the MuJoCo simulated robot. Without it, `--config FILE` must name every device
+    /// real ([arm] "ur", [gripper] "robotiq", [neck] "dynamixel", [camera] "uvc", and
+    /// desk_top_z): the real robot, which has never run on hardware (docs/hardware.md).
     #[arg(long)]
     pub sim: bool,
     /// Real time (default).
@@ -73,6 +76,50 @@ pub fn check(path: &std::path::Path) -> Result<(RobotConfig, kubi_robot::drivers
     Ok((cfg, report))
 }
 
+/// The real robot (every device of `cfg` real, [`kubi_robot::real`]) under the agent until
+/// `stop` or the duration. **Never run on hardware.**
+async fn run_real(
+    a: &RobotArgs,
+    cfg: RobotConfig,
+    stop: &Stop,
+    on_ready: impl FnOnce(&RobotReady),
+) -> Result<AgentCounters> {
+    kubi_robot::real::require_all_real(&cfg)?;
+    let Some(desk) = cfg.desk_top_z else {
+        bail!(
+            "a real robot needs desk_top_z (the desk surface's height in the world frame, m, \
+             measured): the workspace and the lowest tool height are set from it"
+        );
+    };
+    let limits = kubi_robot_model::scene::task_limits()?;
+    let agent_cfg = cfg.agent(desk, limits);
+    let link = Link::open(&cfg.link())
+        .await
+        .context("opening the Zenoh session")?;
+    let hw = {
+        let c = cfg.clone();
+        tokio::task::spawn_blocking(move || kubi_robot::real::hardware(&c)).await??
+    };
+    let agent = kubi_robot::agent::start(agent_cfg, &link, hw).await?;
+    on_ready(&RobotReady {
+        locators: link.locators().await,
+        config: cfg,
+    });
+    let deadline = a
+        .duration
+        .map(|d| tokio::time::Instant::now() + Duration::from_secs_f64(d));
+    while !stop.is_set()
+        && !agent.finished()
+        && deadline.is_none_or(|d| tokio::time::Instant::now() < d)
+    {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let stats = agent.stats.clone();
+    tokio::task::spawn_blocking(move || agent.stop()).await??;
+    link.close().await?;
+    Ok(stats.snapshot())
+}
+
 /// The robot is up: what the CLI announces (its first line names the locators).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RobotReady {
@@ -87,11 +134,6 @@ pub async fn run(
     stop: &Stop,
     on_ready: impl FnOnce(&RobotReady),
 ) -> Result<AgentCounters> {
-    if !a.sim {
-        bail!(
-            "only the simulated robot is built so far: run `kubi robot --sim` (real drivers are not built yet)"
-        );
-    }
     if let Some(d) = a.duration {
         crate::check_seconds("--duration", d)?;
     }
@@ -99,15 +141,23 @@ pub async fn run(
         Some(p) => RobotConfig::from_file(p)?,
         None => RobotConfig::default(),
     };
-    if !matches!(cfg.arm, ArmBackend::Sim(_))
+    let real = !matches!(cfg.arm, ArmBackend::Sim(_))
         || !matches!(cfg.neck, NeckBackend::Sim(_))
         || !matches!(cfg.gripper, GripperBackend::Sim(_))
-        || !matches!(cfg.camera, CameraBackend::Sim(_))
-    {
+        || !matches!(cfg.camera, CameraBackend::Sim(_));
+    if real {
+        if a.sim || a.lockstep {
+            bail!(
+                "the config names real devices ([arm]/[neck]/[gripper]/[camera] backend): run \
+                 `kubi robot --config FILE` without --sim or --lockstep"
+            );
+        }
+        return run_real(a, cfg, stop, on_ready).await;
+    }
+    if !a.sim {
         bail!(
-            "the config names real devices ([arm]/[neck]/[gripper]/[camera] backend), but the \
-             agent runs only the simulated robot so far (it is not wired to the real drivers \
-             yet): `kubi robot check --config FILE` probes them"
+            "name the robot: `kubi robot --sim` for the simulated one, or `kubi robot --config \
+             FILE` with real devices ([arm] backend = \"ur\", … in FILE; docs/hardware.md)"
         );
     }
     if a.lockstep {

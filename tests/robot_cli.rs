@@ -137,10 +137,83 @@ fn kubi_robot_check_reads_a_ur_controller_and_names_what_it_cannot_reach() {
     assert!(text.contains("neck (Dynamixel): FAILED"), "{text}");
     assert!(text.contains("/dev/ttyKUBI9"), "{text}");
 
-    // The agent does not run on real devices yet, and says so.
+    // Real devices with --sim: refused, saying how to run them.
     let (ok, text) = kubi(&["robot", "--sim", "--duration", "1", "--config"], &config);
     assert!(!ok, "{text}");
-    assert!(text.contains("kubi robot check"), "{text}");
+    assert!(text.contains("without --sim"), "{text}");
+}
+
+/// `kubi robot --config FILE` with every device real brings them up camera first: a camera
+/// that is not a V4L2 device (`/dev/null`) stops start-up before anything can move — the fake
+/// UR got no program, the fake gripper no `SET` — and the error names the camera. A mix of
+/// simulated and real devices, and a real robot without `desk_top_z`, are refused.
+#[test]
+fn kubi_robot_brings_real_devices_up_camera_first_and_stops_at_a_missing_one() {
+    use kubi_robot::drivers::robotiq::fake::FakeGripper;
+    use kubi_robot::drivers::ur::fake::FakeUr;
+
+    let ur = FakeUr::spawn([0.0, -1.57, 1.57, -1.57, -1.57, 0.0]).unwrap();
+    let gripper = FakeGripper::start(0, 5.0).unwrap();
+    let all = format!(
+        "desk_top_z = 0.75
+         [arm]
+backend = \"ur\"
+host = \"127.0.0.1\"
+rtde_port = {}
+script_port = {}
+         [gripper]
+backend = \"robotiq\"
+host = \"127.0.0.1\"
+port = {}
+         [neck]
+backend = \"dynamixel\"
+bus = {{ port = \"/dev/ttyKUBI9\" }}
+         yaw = {{ id = 1, zero_ticks = 2048, min_rad = -1.2, max_rad = 1.2 }}
+         pitch = {{ id = 2, zero_ticks = 2048, min_rad = 0.0, max_rad = 1.2 }}
+         [camera]
+backend = \"uvc\"
+device = \"/dev/null\"
+         [link]
+listen = [\"tcp/127.0.0.1:0\"]
+",
+        ur.rtde.addr().port(),
+        ur.script_addr.port(),
+        gripper.addr.port()
+    );
+    let config = write_config("real", &all);
+    let (ok, text) = kubi(&["robot", "--duration", "1", "--config"], &config);
+    assert!(!ok, "{text}");
+    assert!(
+        text.contains("camera") && text.contains("not a V4L2 device"),
+        "{text}"
+    );
+    assert!(
+        ur.received.lock().unwrap().is_empty(),
+        "no program was sent"
+    );
+    assert!(
+        gripper.snapshot().log.iter().all(|l| !l.starts_with("SET")),
+        "{:?}",
+        gripper.snapshot().log
+    );
+
+    let no_desk = all.replacen(
+        "desk_top_z = 0.75
+",
+        "",
+        1,
+    );
+    let (ok, text) = kubi(&["robot", "--config"], &write_config("no-desk", &no_desk));
+    assert!(!ok && text.contains("desk_top_z"), "{text}");
+    let mixed = "[arm]
+backend = \"ur\"
+host = \"127.0.0.1\"
+";
+    let (ok, text) = kubi(&["robot", "--config"], &write_config("mixed", mixed));
+    assert!(
+        !ok && text.contains("simulated in this file: [gripper], [neck], [camera]"),
+        "{text}"
+    );
 }
 
 /// `kubi robot check` reads a Robotiq gripper behind a (fake) URCap socket on loopback: its

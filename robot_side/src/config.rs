@@ -14,6 +14,7 @@
 //! max_joint_accel = 5.0    # rad/s², a hold's deceleration and the ramp on resume (arm)
 //! neck_max_accel = 20.0    # rad/s², the same for the neck
 //! min_tool_z_above_desk = 0.01  # m: the tool point never goes lower than desk top + this
+//! # desk_top_z = 0.72       # m, world: the desk surface (the sim's is fixed; a real robot must set it)
 //! # realtime_priority = 80  # the control thread under SCHED_FIFO (1–99) where allowed; real arms
 //! # control_spin_us = 200   # the end of each control period spun, not slept (0: sleep it all)
 //!
@@ -126,6 +127,9 @@ pub struct RobotConfig {
     pub max_joint_accel: f64,
     pub neck_max_accel: f64,
     pub min_tool_z_above_desk: f64,
+    /// The desk surface's height in the world frame, m. The simulator's desk is fixed (0.72:
+    /// absent, or that value); the real robot needs it measured and written here.
+    pub desk_top_z: Option<f64>,
     /// The control thread under `SCHED_FIFO` at this priority (1–99); absent: normal priority.
     pub realtime_priority: Option<u8>,
     /// The end of each control period spun rather than slept, µs.
@@ -463,6 +467,7 @@ impl Default for RobotConfig {
             max_joint_accel: 5.0,
             neck_max_accel: 20.0,
             min_tool_z_above_desk: 0.01,
+            desk_top_z: None,
             realtime_priority: None,
             control_spin_us: 0,
             workspace: None,
@@ -538,6 +543,15 @@ impl RobotConfig {
         }
         if let Some(b) = &self.workspace {
             b.aabb("workspace")?;
+        }
+        if self
+            .desk_top_z
+            .is_some_and(|z| !(z.is_finite() && (0.0..=3.0).contains(&z)))
+        {
+            return Err(ConfigError::Invalid(format!(
+                "desk_top_z must be 0–3 m (got {:?})",
+                self.desk_top_z
+            )));
         }
         if self
             .realtime_priority

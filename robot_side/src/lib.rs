@@ -24,6 +24,7 @@ pub mod drivers;
 pub mod executor;
 pub mod hardware;
 pub mod pacing;
+pub mod real;
 pub mod safety;
 #[cfg(feature = "sim")]
 pub mod sim;

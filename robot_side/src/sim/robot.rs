@@ -36,8 +36,9 @@ pub enum SimRobotError {
     #[error("grid position {position} does not exist (there are {count})")]
     NoSuchPosition { position: usize, count: usize },
     #[error(
-        "the configuration's [model] differs from the simulated scene's robot \
-         (kubi_desk.xml is built from RobotModel::desk()); the simulator cannot take another body"
+        "the configuration's [model] or desk_top_z differs from the simulated scene's \
+         (kubi_desk.xml is built from RobotModel::desk() and its desk at 0.72 m); the simulator \
+         cannot take another body or desk"
     )]
     ModelMismatch,
 }
@@ -62,7 +63,9 @@ impl SimSetup {
     /// setting and safety limits (joint range of the desk task, tool kept above the desk), the
     /// clock starting at the wall clock's now. Refuses a `[model]` that is not the scene's.
     pub fn desk(config: &RobotConfig) -> Result<SimSetup, SimRobotError> {
-        if config.model != RobotModel::desk() {
+        if config.model != RobotModel::desk()
+            || config.desk_top_z.is_some_and(|z| z != scene::DESK_TOP_Z)
+        {
             return Err(SimRobotError::ModelMismatch);
         }
         Ok(SimSetup {
