@@ -119,6 +119,10 @@ enum Cmd {
         /// Training steps instead of the profile's.
         #[arg(long)]
         steps: Option<u32>,
+        /// Episodes per collection instead of the profile's (a smoke run of the pipeline; a
+        /// model from a few episodes is not the experiment).
+        #[arg(long)]
+        episodes: Option<usize>,
     },
     /// Setup (plus libturbojpeg), then cargo bench -p kubi-protocol --features bench-turbojpeg.
     Bench {
@@ -184,8 +188,13 @@ fn dispatch(cmd: Cmd) -> Result<ExitCode> {
             seeds,
             trials,
             steps,
+            episodes,
         } => {
-            let profile = experiment::Profile::named(&profile)?;
+            let mut profile = experiment::Profile::named(&profile)?;
+            if let Some(e) = episodes {
+                profile.episodes_neck = e;
+                profile.episodes_no_neck = e;
+            }
             setup::setup(
                 &layout,
                 setup::Options {
