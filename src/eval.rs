@@ -82,19 +82,9 @@ pub struct EvalArgs {
     /// (the first K entries of each chunk are then in the past). Deterministic mode only.
     #[arg(long, default_value_t = 0)]
     pub reply_delay_steps: u32,
-    /// **Latency injection, for evaluation only**: the policy served here (`--models`, deployed
-    /// mode) holds each reply back this many milliseconds after its answer is ready, as a WAN
-    /// link to a remote server would (`kubi_models::server::InjectedLatency`). Deployed mode
-    /// only (the deterministic mode's is `--reply-delay-steps`).
-    #[arg(long, default_value_t = 0.0, value_name = "MS")]
-    pub inject_latency_ms: f64,
-    /// With `--inject-latency-ms`: a further 0..MS per reply, uniform, from `--latency-seed`
-    /// and the observation's step (replies then overtake each other).
-    #[arg(long, default_value_t = 0.0, value_name = "MS")]
-    pub inject_jitter_ms: f64,
-    /// The seed of `--inject-jitter-ms`.
-    #[arg(long, default_value_t = 0)]
-    pub latency_seed: u64,
+    /// Deployed mode with `--models` only (the deterministic mode's is `--reply-delay-steps`).
+    #[command(flatten)]
+    pub inject: crate::policy::InjectArgs,
     /// Deterministic mode with `--models`: one shared model server answering one observation
     /// at a time, instead of one server per job (the default; same answers, more memory).
     #[arg(long)]
@@ -425,8 +415,7 @@ fn to_record(
         arm_window: Some(a.robot.arm_window),
         blend: (a.robot.blend != Blend::Ensemble).then(|| a.robot.blend.name().to_owned()),
         reply_delay_steps: (a.reply_delay_steps > 0).then_some(a.reply_delay_steps),
-        injected_latency_ms: (a.inject_latency_ms > 0.0 || a.inject_jitter_ms > 0.0)
-            .then_some([a.inject_latency_ms, a.inject_jitter_ms]),
+        injected_latency_ms: a.inject.recorded(),
         apple_start: run.apple_start,
         in_view: p.in_view,
         rest_visibility: p.rest_visibility.map(|v| visibility_name(v).to_owned()),
@@ -476,12 +465,7 @@ pub async fn eval(
              latency)"
         );
     }
-    let inject = kubi_models::server::InjectedLatency::from_ms(
-        a.inject_latency_ms,
-        a.inject_jitter_ms,
-        a.latency_seed,
-    )
-    .map_err(|e| anyhow!("--inject-latency-ms/--inject-jitter-ms: {e}"))?;
+    let inject = a.inject.latency()?;
     if inject.is_some() && (a.mode != Mode::Deployed || a.robot.models.is_none()) {
         bail!(
             "--inject-latency-ms is for the deployed mode with a policy served here (--models);              the deterministic mode's is --reply-delay-steps"
@@ -509,7 +493,7 @@ pub async fn eval(
                         a.robot.blend.name(),
                     ),
                 );
-                let injected = [a.inject_latency_ms, a.inject_jitter_ms];
+                let injected = a.inject.recorded().unwrap_or([0.0, 0.0]);
                 let was_injected = r.injected_latency_ms.unwrap_or([0.0, 0.0]);
                 let differs = if was != now {
                     Some(format!(

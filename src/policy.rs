@@ -57,21 +57,49 @@ pub struct ServeArgs {
     /// that are waiting when the models become free share one run (1: no batching).
     #[arg(long, default_value_t = kubi_models::server::ServerOptions::default().max_batch)]
     pub max_batch: usize,
-    /// **Latency injection, for tests and benches only — never a robot's server**: hold each
-    /// reply back this many milliseconds after its answer is ready, as a WAN link would
-    /// (logged as a warning at start).
+    #[command(flatten)]
+    pub inject: InjectArgs,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    pub duration: Option<f64>,
+}
+
+/// **Latency injection, for tests, benches and evaluation only — never a robot's server**
+/// (`kubi serve`, `kubi eval --mode deployed`): the served policy holds each reply back after
+/// its answer is ready, as a WAN link would (`kubi_models::server::InjectedLatency`; logged as a
+/// warning at start).
+#[derive(Debug, Clone, Copy, Default, Args)]
+pub struct InjectArgs {
+    /// LATENCY INJECTION, for tests, benches and evaluation only (never a robot's server):
+    /// hold each reply back this many milliseconds after its answer is ready (0: none).
     #[arg(long, default_value_t = 0.0, value_name = "MS")]
     pub inject_latency_ms: f64,
-    /// With `--inject-latency-ms`: a further 0..MS per reply, uniform, from `--latency-seed`
-    /// and the observation's step.
+    /// And a further 0..MS per reply, uniform, from `--latency-seed` and the observation's
+    /// step (replies then overtake each other).
     #[arg(long, default_value_t = 0.0, value_name = "MS")]
     pub inject_jitter_ms: f64,
     /// The seed of `--inject-jitter-ms`.
     #[arg(long, default_value_t = 0)]
     pub latency_seed: u64,
-    /// Stop after this many seconds.
-    #[arg(long)]
-    pub duration: Option<f64>,
+}
+
+impl InjectArgs {
+    /// The injection these flags ask for (`None`: none); negative, non-finite or over a minute
+    /// is an error.
+    pub fn latency(&self) -> Result<Option<kubi_models::server::InjectedLatency>> {
+        kubi_models::server::InjectedLatency::from_ms(
+            self.inject_latency_ms,
+            self.inject_jitter_ms,
+            self.latency_seed,
+        )
+        .map_err(|e| anyhow::anyhow!("--inject-latency-ms/--inject-jitter-ms: {e}"))
+    }
+
+    /// Latency and jitter, ms, as trial lines record them (`None` when both are 0).
+    pub fn recorded(&self) -> Option<[f64; 2]> {
+        (self.inject_latency_ms > 0.0 || self.inject_jitter_ms > 0.0)
+            .then_some([self.inject_latency_ms, self.inject_jitter_ms])
+    }
 }
 
 /// The simulated robot under a served policy: what `run` and `eval` share.
@@ -198,12 +226,7 @@ pub async fn serve(
     if a.max_batch == 0 {
         bail!("--max-batch must be at least 1");
     }
-    let inject = kubi_models::server::InjectedLatency::from_ms(
-        a.inject_latency_ms,
-        a.inject_jitter_ms,
-        a.latency_seed,
-    )
-    .map_err(|e| anyhow::anyhow!("--inject-latency-ms/--inject-jitter-ms: {e}"))?;
+    let inject = a.inject.latency()?;
     if let Some(d) = a.duration {
         crate::check_seconds("--duration", d)?;
     }

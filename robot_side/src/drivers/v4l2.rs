@@ -324,6 +324,12 @@ fn ioctl<T>(file: &File, request: u64, arg: &mut T) -> std::io::Result<()> {
     }
 }
 
+/// The error of a failed `call` on the device at `path`.
+fn ioctl_error(path: &str, call: &'static str) -> impl FnOnce(std::io::Error) -> V4l2Error {
+    let path = path.to_owned();
+    move |source| V4l2Error::Ioctl { path, call, source }
+}
+
 fn text(b: &[u8]) -> String {
     let end = b.iter().position(|&c| c == 0).unwrap_or(b.len());
     String::from_utf8_lossy(&b[..end]).into_owned()
@@ -397,14 +403,7 @@ impl Capture {
                 });
             }
         }
-        let call = |call: &'static str| {
-            let p = p.clone();
-            move |source| V4l2Error::Ioctl {
-                path: p,
-                call,
-                source,
-            }
-        };
+        let call = |call: &'static str| ioctl_error(&p, call);
         // SAFETY: all-zero is a valid `v4l2_format` (integers and bytes).
         let mut fmt: Format = unsafe { std::mem::zeroed() };
         fmt.type_ = VIDEO_CAPTURE;
@@ -518,14 +517,7 @@ impl Capture {
     /// Wait at most `timeout` for the next filled buffer.
     pub fn next_frame(&mut self, timeout: Duration) -> Result<Frame<'_>, V4l2Error> {
         let p = self.path.clone();
-        let call = |call: &'static str| {
-            let p = p.clone();
-            move |source| V4l2Error::Ioctl {
-                path: p,
-                call,
-                source,
-            }
-        };
+        let call = |call: &'static str| ioctl_error(&p, call);
         if let Some(i) = self.pending.take() {
             let mut b = self.buffer(i);
             ioctl(&self.file, QBUF, &mut b).map_err(call("VIDIOC_QBUF"))?;
