@@ -849,6 +849,9 @@ impl Control {
         for e in self.inputs.estop.drain() {
             tracing::warn!(issuer = %e.msg.issuer, reason = %e.msg.reason, action = ?e.msg.action, "e-stop");
             safety.estop(&e.msg);
+            if e.msg.action == kubi_protocol::messages::EStopAction::Reset {
+                self.recover(safety);
+            }
         }
         for m in self.inputs.mode.drain() {
             if !safety.set_mode(m.msg.mode, now) {
@@ -869,6 +872,36 @@ impl Control {
             + self.inputs.estop.stats().drops.total()
             + self.inputs.mode.stats().drops.total();
         safety.set_malformed_total(malformed);
+    }
+
+    /// The operator's explicit reset: the arm recovers from a cleared fault (a real UR
+    /// restarts its program, holding), then the safety layer starts again from the readings,
+    /// in Hold — never chasing a setpoint from before the fault.
+    fn recover(&mut self, safety: &mut Safety) {
+        if let Err(e) = self.arm.recover() {
+            self.stats.hardware_errors.fetch_add(1, Ordering::Relaxed);
+            tracing::error!(error = %e, "the arm did not recover: it stays faulted");
+            return;
+        }
+        match (self.arm.read(), self.gripper.read(), self.neck.read()) {
+            (Ok(arm), Ok(gripper), Ok(neck)) => {
+                safety.resync(Setpoints {
+                    arm: arm.q,
+                    gripper,
+                    neck,
+                });
+                tracing::info!("reset: holding where the robot is");
+            }
+            (a, g, n) => {
+                self.stats.hardware_errors.fetch_add(1, Ordering::Relaxed);
+                tracing::error!(
+                    arm = ?a.err(),
+                    gripper = ?g.err(),
+                    neck = ?n.err(),
+                    "reset: a device did not answer"
+                );
+            }
+        }
     }
 
     fn write(&mut self, sp: &Setpoints) -> Result<(), HwError> {

@@ -38,6 +38,12 @@ pub struct ArmReading {
 pub trait Arm: Send {
     fn read(&mut self) -> Result<ArmReading, HwError>;
     fn set_target(&mut self, q: &[f64; 6]) -> Result<(), HwError>;
+    /// After a fault the operator has cleared (a protective stop released on the pendant),
+    /// on the operator's explicit reset: bring the arm back to holding where it is (a real
+    /// arm restarts its program). Nothing to do for an arm that cannot fault (the sim's).
+    fn recover(&mut self) -> Result<(), HwError> {
+        Ok(())
+    }
 }
 
 /// A 1-DOF gripper.

@@ -12,7 +12,10 @@
 //! 4. the arm: kubi's servo program started, holding the present joints.
 //!
 //! If a step fails, the devices already up are dropped (the arm's program is stopped, the
-//! gripper's worker ends) and the error names the device.
+//! gripper's worker ends) and the error names the device. After a fault the operator has
+//! cleared (a protective stop released on the pendant), the operator's e-stop *reset* makes the
+//! arm restart its program holding where it stopped, and the safety layer start again from the
+//! readings, in Hold (`Arm::recover`, `Safety::resync`).
 //!
 //! The camera stamps each frame with the neck pose at its exposure: [`NeckHistory`] keeps the
 //! neck's readings of the last second (the control loop reads the neck every tick) and
@@ -32,7 +35,7 @@ use kubi_protocol::messages::NeckPose;
 use crate::agent::{BodyPointsArc, Hardware, InverseKinematics, ToolPose};
 use crate::config::{ArmBackend, CameraBackend, GripperBackend, NeckBackend, RobotConfig};
 use crate::drivers::robotiq::RobotiqGripper;
-use crate::drivers::ur::UrArm;
+use crate::drivers::ur::RecoverableUrArm;
 use crate::drivers::uvc::{NeckAt, UvcCamera};
 use crate::hardware::{Clock, HwError, Neck, StereoCamera};
 
@@ -223,7 +226,7 @@ pub fn hardware(cfg: &RobotConfig) -> Result<Hardware, RealError> {
     // 3. The gripper (activation moves its fingers).
     let gripper = RobotiqGripper::connect(gripper.driver()).map_err(|e| device("gripper", e))?;
     // 4. The arm (the servo program, holding).
-    let arm = UrArm::connect(arm.driver()).map_err(|e| device("arm", e))?;
+    let arm = RecoverableUrArm::connect(arm.driver()).map_err(|e| device("arm", e))?;
     let ur5 = cfg.model.ur5();
     let tool_pose: ToolPose = Arc::new(move |q: &[f64; 6]| ur5.fk_world(q));
     let body_points: BodyPointsArc = Arc::new(move |q: &[f64; 6]| ur5.body_points_world(q));

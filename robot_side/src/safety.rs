@@ -393,6 +393,16 @@ impl Safety {
         self.ramping = false;
     }
 
+    /// Start again from `current` (the hardware's readings after it recovered from a fault):
+    /// targets and setpoints there, at rest, in [`Mode::Hold`] — so no setpoint from before the
+    /// fault is chased when the hardware comes back.
+    pub fn resync(&mut self, current: Setpoints) {
+        self.setpoint = current;
+        self.mode = Mode::Hold;
+        self.watchdog_holding = false;
+        self.freeze();
+    }
+
     /// Handle an e-stop message. Engage latches and freezes; Reset clears the latch into Hold.
     pub fn estop(&mut self, msg: &EStop) {
         match msg.action {
@@ -1144,5 +1154,36 @@ mod tests {
         assert_eq!(e, before);
         let back = run_towards(&mut s, HOME_Q, 200);
         assert!((back[0] - HOME_Q[0]).abs() < 1e-9, "{back:?}");
+    }
+    #[test]
+    fn resync_starts_again_from_the_readings_in_hold_and_chases_nothing() {
+        let mut s = safety();
+        teleop(&mut s, 0);
+        s.tick(0);
+        assert_eq!(s.command(Mode::Teleop, &arm(0.3), 0), Verdict::Accepted);
+        s.tick(8 * MS);
+        // The hardware faulted and came back somewhere else.
+        let back = Setpoints {
+            arm: [0.1, -0.2, 0.0, 0.0, 0.0, 0.0],
+            gripper: 0.5,
+            neck: NeckPose::new(0.2, 0.6),
+        };
+        s.resync(back);
+        assert_eq!(s.mode(), Mode::Hold);
+        for k in 2..=20 {
+            assert_eq!(s.tick(k * 8 * MS), back, "tick {k}: nothing moves");
+        }
+        // A teleop command is refused in Hold; after choosing teleop it moves from `back`.
+        assert_eq!(
+            s.command(Mode::Teleop, &arm(0.3), 160 * MS),
+            Verdict::Rejected(Rejection::WrongMode)
+        );
+        teleop(&mut s, 160 * MS);
+        assert_eq!(
+            s.command(Mode::Teleop, &arm(0.3), 160 * MS),
+            Verdict::Accepted
+        );
+        let p = s.tick(168 * MS);
+        assert!((p.arm[1] - (-0.2 + 0.012)).abs() < 1e-9, "{:?}", p.arm);
     }
 }

@@ -283,6 +283,10 @@ impl UrArm {
         client.start()?;
         let first = client.receive(config.timeout)?;
         let last = UrState::from_values(&first.values).ok_or(UrError::BadState)?;
+        // An arm that cannot move (a safety stop, no power, brakes) gets no program.
+        if let Some(f) = last.arm_fault() {
+            return Err(UrError::Fault(f));
+        }
         let mut arm = UrArm {
             client,
             inputs,
@@ -436,6 +440,53 @@ impl Arm for UrArm {
             ));
         }
         self.write(q, MODE_SERVO).map_err(hw)
+    }
+}
+
+/// A UR arm that comes back after a fault ([`Arm::recover`], the operator's explicit reset):
+/// the old connection is closed (its program ended) before a new one takes the same input
+/// registers (a second writer would be `IN_USE`), then the start-up of [`UrArm::connect`] runs
+/// again — holding the present joints, so the arm does not move to where it was told before
+/// the fault. An arm still in a protective stop fails to recover, naming it.
+#[derive(Debug)]
+pub struct RecoverableUrArm {
+    config: UrConfig,
+    arm: Option<UrArm>,
+}
+
+impl RecoverableUrArm {
+    pub fn connect(config: UrConfig) -> Result<Self, UrError> {
+        let arm = UrArm::connect(config.clone())?;
+        Ok(RecoverableUrArm {
+            config,
+            arm: Some(arm),
+        })
+    }
+
+    fn arm(&mut self) -> Result<&mut UrArm, HwError> {
+        self.arm.as_mut().ok_or_else(|| {
+            HwError::new(
+                "arm",
+                "not connected (a recovery failed): clear the fault and reset again",
+            )
+        })
+    }
+}
+
+impl Arm for RecoverableUrArm {
+    fn read(&mut self) -> Result<ArmReading, HwError> {
+        self.arm()?.read()
+    }
+
+    fn set_target(&mut self, q: &[f64; 6]) -> Result<(), HwError> {
+        self.arm()?.set_target(q)
+    }
+
+    fn recover(&mut self) -> Result<(), HwError> {
+        // Dropping ends the old program and closes its connection.
+        self.arm = None;
+        self.arm = Some(UrArm::connect(self.config.clone()).map_err(hw)?);
+        Ok(())
     }
 }
 
@@ -775,6 +826,52 @@ mod tests {
                 .and_then(|v| v.as_f64())
                 .is_some_and(f64::is_finite)
         }));
+    }
+
+    /// Protective stop → fault → the operator's reset: refused while the stop is on, then,
+    /// once it is cleared, the program is sent again and the arm holds where it stopped.
+    #[test]
+    fn after_a_protective_stop_an_explicit_recovery_restarts_the_program_holding() {
+        let f = FakeUr::spawn(Q0).unwrap();
+        let mut arm = RecoverableUrArm::connect(f.config()).unwrap();
+        let mut q = Q0;
+        q[0] += 0.05;
+        arm.set_target(&q).unwrap();
+        f.rtde
+            .set_var("safety_mode", Value::Int32(SAFETY_MODE_PROTECTIVE_STOP));
+        let deadline = Instant::now() + Duration::from_secs(2);
+        let err = loop {
+            std::thread::sleep(Duration::from_millis(2));
+            match arm.read() {
+                Err(e) => break e,
+                Ok(_) => assert!(Instant::now() < deadline, "no fault"),
+            }
+        };
+        assert!(err.detail.contains("protective stop"), "{err}");
+        // Still stopped: the reset is refused, and the arm stays unusable until one works.
+        let e = arm.recover().unwrap_err();
+        assert!(e.detail.contains("protective"), "{e}");
+        assert!(arm.read().unwrap_err().detail.contains("reset again"));
+        // Cleared on the pendant: the program comes back, holding the present joints.
+        f.rtde
+            .set_var("safety_mode", Value::Int32(SAFETY_MODE_NORMAL));
+        let stopped_at = match f.rtde.var("actual_q") {
+            Some(Value::Vector6d(q)) => q,
+            other => panic!("{other:?}"),
+        };
+        arm.recover().unwrap();
+        let sent = f.received.lock().unwrap().len();
+        assert!(sent >= 2, "the program was sent again ({sent} texts)");
+        std::thread::sleep(Duration::from_millis(50));
+        let r = arm.read().unwrap();
+        assert_eq!(
+            r.q, stopped_at,
+            "held where it stopped, no jump to the old target"
+        );
+        assert_eq!(
+            f.rtde.var("input_int_register_25"),
+            Some(Value::Int32(MODE_HOLD))
+        );
     }
 
     #[test]
