@@ -6,8 +6,9 @@
 #                 + s12-table1-neck-gaze.jsonl.gz
 #   without neck: s10-table1-no-neck-trials.jsonl (176, models/trained/cpu/no_neck 62010caf03ce)
 #                 + s13-no-neck-pass1-gaze.jsonl.gz (its first pass again, for Fig. 6) if present
-#   expert:       s13-expert-table1-trials.jsonl (176, the oracle) if present, else
-#                 expert-oracle-deterministic-trials.jsonl (44)
+#   expert:       s13-expert-table1-trials.jsonl (the oracle on Table I's plan; session 13 ran
+#                 its first 27: seed 1001 trial 0, grid 0-26), else
+#                 expert-oracle-deterministic-trials.jsonl (44, session 7's scene: rest pitch 0.66)
 # Training curves: each model's training_metrics.json (the with-neck one logs its ACT-only
 # training; its gaze and neck nets are session 10's).
 set -e
