@@ -5,8 +5,9 @@
 //! `kubi_robot::pacing::Pacer`, as the agent's control thread is; beside it a thread does a ZED
 //! Mini frame's work at 30 Hz (2560×720 YUYV split into two eyes, two JPEGs).
 //!
-//! Four runs of the same loop: normal priority and `SCHED_FIFO` 80 (where the OS allows it;
-//! otherwise said and skipped), each with the whole wait slept and with the last 200 µs spun.
+//! Six runs of the same loop: normal priority and `SCHED_FIFO` 80 (where the OS allows it;
+//! otherwise said and skipped), each without the camera's work (the baseline), and with it,
+//! the whole wait slept and the last 200 µs spun.
 //! Printed per run: the period error (|release − previous release − 2 ms|) and the lateness
 //! after the due time, p50 / p99 / max, and the overruns.
 //!
@@ -100,25 +101,48 @@ fn main() {
         "| priority | spin | period error p50 / p99 / max (ms) | late p50 / p99 / max (ms) | overruns |"
     );
     println!("|---|---|---|---|---|");
-    for rt in [false, true] {
-        for spin_us in [0u64, 200] {
+    // The baseline in the same run: no camera work beside the loop.
+    let runs = [
+        (false, 0u64, false),
+        (false, 0, true),
+        (false, 200, true),
+        (true, 0, false),
+        (true, 0, true),
+        (true, 200, true),
+    ];
+    for (rt, spin_us, with_camera) in runs {
+        {
             let r = std::thread::spawn(move || {
-                if rt && let Err(e) = promote_current_thread(80) {
-                    return Err(e);
-                }
+                // The fake controller's and the camera's threads first: a thread inherits the
+                // policy of the thread that starts it, and only the control loop is real time.
                 let fake = FakeUr::spawn(q0).unwrap();
                 let mut arm = UrArm::connect(fake.config()).unwrap();
                 let stop = Arc::new(AtomicBool::new(false));
-                let cam = camera_load(stop.clone());
+                let cam = with_camera.then(|| camera_load(stop.clone()));
+                if rt && let Err(e) = promote_current_thread(80) {
+                    stop.store(true, Ordering::Relaxed);
+                    if let Some(c) = cam {
+                        let _ = c.join();
+                    }
+                    return Err(e);
+                }
                 let run = control(&mut arm, Duration::from_micros(spin_us), q0);
                 stop.store(true, Ordering::Relaxed);
-                let frames = cam.join().unwrap();
+                let frames = cam.map_or(0, |c| c.join().unwrap());
                 drop(arm);
                 Ok((run, frames))
             })
             .join()
             .unwrap();
-            let name = if rt { "SCHED_FIFO 80" } else { "normal" };
+            let name = format!(
+                "{}{}",
+                if rt { "SCHED_FIFO 80" } else { "normal" },
+                if with_camera {
+                    ", camera"
+                } else {
+                    ", no camera"
+                }
+            );
             match r {
                 Ok((run, frames)) => {
                     let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);

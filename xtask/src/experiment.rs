@@ -153,6 +153,9 @@ pub struct Options {
     pub steps: Option<u32>,
 }
 
+/// How often an evaluation stage killed by a signal is started (it resumes each time).
+const EVAL_ATTEMPTS: u32 = 4;
+
 /// One stage's provenance in `stages.json` (each run of a stage, a resumed one too, adds its
 /// own entry: `train_neck`, `train_neck#2`, …).
 fn record(out: &Path, name: &str, cmd: &Command, secs: f64, ok: bool) -> Result<()> {
@@ -316,6 +319,34 @@ pub fn run(layout: &Layout, kubi: &Path, o: &Options) -> Result<()> {
         }
         Ok(())
     };
+    // An evaluation that a signal killed is run again (it resumes from its trials.jsonl): Mesa's
+    // llvmpipe has crashed in a simulator's camera thread about once in a few hundred trials
+    // with two simulators at once (robot_side/src/sim/camera.rs). A plain failure is not retried.
+    let eval_stage = |name: &str, mut cmd: Command| -> Result<()> {
+        use std::os::unix::process::ExitStatusExt;
+        layout.apply(&mut cmd);
+        for attempt in 1..=EVAL_ATTEMPTS {
+            println!("\n==> experiment stage {name} (attempt {attempt} of {EVAL_ATTEMPTS})");
+            println!("$ {}", run::display(&cmd));
+            let t = Instant::now();
+            let status = cmd
+                .status()
+                .with_context(|| format!("could not start `{}`", run::display(&cmd)))?;
+            let secs = t.elapsed().as_secs_f64();
+            record(&out, name, &cmd, secs, status.success())?;
+            if status.success() {
+                println!("<== {name}: ok in {secs:.0} s");
+                return Ok(());
+            }
+            match status.signal() {
+                Some(sig) if attempt < EVAL_ATTEMPTS => {
+                    println!("<== {name}: killed by signal {sig} after {secs:.0} s; resuming it");
+                }
+                _ => bail!("stage {name} failed; rerun the same command to go on where it stopped"),
+            }
+        }
+        bail!("stage {name} was killed {EVAL_ATTEMPTS} times; rerun the same command to go on")
+    };
     let size = [
         "--width".to_owned(),
         p.width.to_string(),
@@ -423,7 +454,7 @@ pub fn run(layout: &Layout, kubi: &Path, o: &Options) -> Result<()> {
                 if let Some(t) = o.trials {
                     cmd.args(["--trials", &t.to_string()]);
                 }
-                stage(&format!("eval_{row}_{mode}"), cmd)?;
+                eval_stage(&format!("eval_{row}_{mode}"), cmd)?;
             }
         }
     }

@@ -1,5 +1,13 @@
 //! The simulated head camera: two MuJoCo cameras rendered offscreen (EGL; Mesa llvmpipe on
 //! machines without a GPU).
+//!
+//! Every renderer's creation, rendering and destruction in the process takes one lock
+//! ([`RENDER_LOCK`]): with two simulators in one process (`kubi eval --jobs 2`), Mesa's
+//! llvmpipe (`swrast_dri.so`) crashed with a general protection fault in a camera thread about
+//! once in 150–400 trials (sessions 11 and 13, twice on a trial boundary, when one simulator's
+//! EGL context was made or torn down while the other rendered). Serializing the GL work is the
+//! mitigation; the crash was too rare to show that it is gone. Renders are deterministic, so the
+//! lock changes no frame.
 
 use std::sync::{Arc, Mutex};
 
@@ -29,13 +37,21 @@ impl Default for SimCameraConfig {
     }
 }
 
+/// Held around every GL call of every simulated camera in the process (module docs).
+pub static RENDER_LOCK: Mutex<()> = Mutex::new(());
+
+fn render_lock() -> std::sync::MutexGuard<'static, ()> {
+    RENDER_LOCK.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 /// Renders the scene's stereo cameras. Create it on the thread that will use it.
 #[derive(Debug)]
 pub struct SimCamera {
     world: Arc<Mutex<SimWorld>>,
     data: MjData<Arc<MjModel>>,
     ids: Ids,
-    renderer: MjRenderer,
+    /// `None` only while dropping (the context is torn down under [`RENDER_LOCK`]).
+    renderer: Option<MjRenderer>,
     cfg: SimCameraConfig,
     start_ns: u64,
 }
@@ -57,20 +73,23 @@ impl SimCamera {
                 ),
             ));
         }
-        let renderer = MjRenderer::builder()
-            .width(cfg.width)
-            .height(cfg.height)
-            .rgb(true)
-            .depth(false)
-            .camera(MjvCamera::new_fixed(ids.cam[0]))
-            .build(&model)
-            .map_err(|e| HwError::new("sim camera", format!("EGL renderer: {e:?}")))?;
+        let renderer = {
+            let _gl = render_lock();
+            MjRenderer::builder()
+                .width(cfg.width)
+                .height(cfg.height)
+                .rgb(true)
+                .depth(false)
+                .camera(MjvCamera::new_fixed(ids.cam[0]))
+                .build(&model)
+                .map_err(|e| HwError::new("sim camera", format!("EGL renderer: {e:?}")))?
+        };
         let data = MjData::new(model);
         Ok(SimCamera {
             world,
             data,
             ids,
-            renderer,
+            renderer: Some(renderer),
             cfg,
             start_ns: sim.start_ns(),
         })
@@ -83,12 +102,15 @@ impl SimCamera {
 
     fn render_eye(&mut self, eye: usize) -> Result<RgbImage, HwError> {
         let err = |e| HwError::new("sim camera", format!("render: {e:?}"));
-        self.renderer
-            .set_camera(MjvCamera::new_fixed(self.ids.cam[eye]));
-        self.renderer.sync_data(&mut self.data).map_err(err)?;
-        self.renderer.render().map_err(err)?;
-        let rgb = self
+        let renderer = self
             .renderer
+            .as_mut()
+            .ok_or_else(|| HwError::new("sim camera", "the renderer is gone"))?;
+        let _gl = render_lock();
+        renderer.set_camera(MjvCamera::new_fixed(self.ids.cam[eye]));
+        renderer.sync_data(&mut self.data).map_err(err)?;
+        renderer.render().map_err(err)?;
+        let rgb = renderer
             .rgb_flat()
             .ok_or_else(|| HwError::new("sim camera", "no RGB buffer"))?;
         Ok(RgbImage {
@@ -96,6 +118,13 @@ impl SimCamera {
             height: self.cfg.height,
             data: rgb.to_vec(),
         })
+    }
+}
+
+impl Drop for SimCamera {
+    fn drop(&mut self) {
+        let _gl = render_lock();
+        drop(self.renderer.take());
     }
 }
 
