@@ -56,6 +56,9 @@ def main():
     print(f"Validation (seed 5000, trial 0) [{h(val)}]: {summary(val)}")
     print(f"Table I with neck, session 12 [{h(new)}]: {summary(new)}")
     print(f"    per pass: {passes(new)}")
+    print("    failures (grid, seed, trial, class, closest tool-apple m): "
+          + ", ".join(f"({t['position']}, {t['seed']}, {t['trial']}, {t['class']}, {t['min_tool_apple_m']:.3f})"
+                      for t in new if not ok(t)))
     keys = set(by_key(new))
     same_old = [t for k, t in by_key(old).items() if k in keys]
     same_no = [t for k, t in by_key(no_neck).items() if k in keys]
@@ -65,6 +68,16 @@ def main():
     up = sum(1 for k in keys if k in ob and ok(nb[k]) and not ok(ob[k]))
     down = sum(1 for k in keys if k in ob and ok(ob[k]) and not ok(nb[k]))
     print(f"  against cpu/s10_neck: {up} up, {down} down")
+    # Session 12's table: its first three passes (132 trials), the fourth ran in session 13.
+    first3 = {(1001, 0), (1002, 0), (1001, 1)}
+    n3 = [t for t in new if (t["seed"], t["trial"]) in first3]
+    k3 = set(by_key(n3))
+    print(f"  session 12's first three passes [{h(n3)}]: {summary(n3)}")
+    print(f"    cpu/s10_neck there: {summary([t for k, t in ob.items() if k in k3])}")
+    print(f"    cpu/no_neck there: {summary([t for k, t in by_key(no_neck).items() if k in k3])}")
+    up3 = sum(1 for k in k3 if k in ob and ok(nb[k]) and not ok(ob[k]))
+    down3 = sum(1 for k in k3 if k in ob and ok(ob[k]) and not ok(nb[k]))
+    print(f"    against cpu/s10_neck: {up3} up, {down3} down")
     same = load("s12-s10-neck-same-binary-trials.jsonl")
     skip = {"wall_s", "robot", "software", "recording"}
     ident = [all(t.get(k) == ob[(t["position"], t["seed"], t["trial"])].get(k) for k in t if k not in skip)
