@@ -468,7 +468,8 @@ pub async fn eval(
     let inject = a.inject.latency()?;
     if inject.is_some() && (a.mode != Mode::Deployed || a.robot.models.is_none()) {
         bail!(
-            "--inject-latency-ms is for the deployed mode with a policy served here (--models);              the deterministic mode's is --reply-delay-steps"
+            "--inject-latency-ms is for the deployed mode with a policy served here (--models); \
+             the deterministic mode's is --reply-delay-steps"
         );
     }
     let positions = eval_positions(a)?;

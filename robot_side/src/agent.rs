@@ -228,7 +228,8 @@ pub struct AgentStats {
     pub policy_replies_dropped: AtomicU64,
     /// Why the last failed policy query failed (for operators' logs).
     pub policy_last_error: std::sync::Mutex<String>,
-    /// Policy mode's target steps and setpoint jerk (issue #13), updated every camera frame.
+    /// Policy mode's target steps and setpoint jerk (issue #13), stored when the control loop
+    /// ends (the loop's own meter takes no lock).
     pub smoothness: std::sync::Mutex<Smoothness>,
 }
 
@@ -502,8 +503,12 @@ pub async fn start(cfg: AgentConfig, link: &Link, hw: Hardware) -> Result<AgentH
                 stats: ctl_stats,
                 smooth: SmoothnessMeter::new(),
                 filed_since_step: false,
+                hw_faulted: false,
             };
             let r = ctl.run();
+            if let Ok(mut s) = ctl.stats.smoothness.lock() {
+                *s = ctl.smooth.result();
+            }
             // The camera ends with the loop.
             ctl.stop.store(true, Ordering::SeqCst);
             r
@@ -545,10 +550,12 @@ struct Control {
     done_rx: flume::Receiver<()>,
     stop: Arc<AtomicBool>,
     stats: Arc<AgentStats>,
-    /// Policy mode's target steps and setpoint jerk.
+    /// Policy mode's target steps and setpoint jerk, stored in [`AgentStats`] at the end.
     smooth: SmoothnessMeter,
     /// A reply was filed since the last policy step: the next one is a switch.
     filed_since_step: bool,
+    /// A hardware read or write failed since the last reset: the next reset recovers it.
+    hw_faulted: bool,
 }
 
 impl Control {
@@ -605,13 +612,11 @@ impl Control {
             let sp = safety.tick(now);
             if mode == Mode::Policy {
                 self.smooth.on_tick(&sp.arm, &sp.neck, dt_ns as f64 * 1e-9);
-                if frame_due && let Ok(mut m) = self.stats.smoothness.lock() {
-                    *m = self.smooth.result();
-                }
             }
             let mut hw_fault = false;
             if let Err(e) = self.write(&sp) {
                 hw_fault = true;
+                self.hw_faulted = true;
                 self.stats.hardware_errors.fetch_add(1, Ordering::Relaxed);
                 tracing::warn!(error = %e, "hardware write failed");
             }
@@ -630,6 +635,7 @@ impl Control {
                     last_state = Some(state);
                 }
                 Err(e) => {
+                    self.hw_faulted = true;
                     self.stats.hardware_errors.fetch_add(1, Ordering::Relaxed);
                     tracing::warn!(error = %e, "hardware read failed");
                 }
@@ -849,7 +855,7 @@ impl Control {
         for e in self.inputs.estop.drain() {
             tracing::warn!(issuer = %e.msg.issuer, reason = %e.msg.reason, action = ?e.msg.action, "e-stop");
             safety.estop(&e.msg);
-            if e.msg.action == kubi_protocol::messages::EStopAction::Reset {
+            if e.msg.action == kubi_protocol::messages::EStopAction::Reset && self.hw_faulted {
                 self.recover(safety);
             }
         }
@@ -890,6 +896,7 @@ impl Control {
                     gripper,
                     neck,
                 });
+                self.hw_faulted = false;
                 tracing::info!("reset: holding where the robot is");
             }
             (a, g, n) => {

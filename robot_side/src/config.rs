@@ -52,7 +52,8 @@
 //!
 //! Real devices (issue #14) are named by `[arm]`, `[neck]`, `[gripper]` and `[camera]` with a `backend` (default
 //! `"sim"`). `kubi robot check` probes them; `kubi robot` itself still runs only the simulated
-//! robot (the camera's V4L2 capture is not built, and the agent is not wired to these drivers):
+//! robot; `kubi robot --config FILE` with every device real runs the agent on them
+//! (`crate::real`, never run on hardware):
 //!
 //! ```toml
 //! [arm]

@@ -51,10 +51,6 @@ impl Pacer {
         }
     }
 
-    pub fn period(&self) -> Duration {
-        self.period
-    }
-
     /// When tick `k` is due.
     pub fn due(&self, k: u64) -> Instant {
         let ns = self.period.as_nanos().saturating_mul(u128::from(k));
@@ -133,12 +129,22 @@ mod tests {
     #[test]
     fn real_time_priority_is_taken_or_refused_with_a_clear_message() {
         // On a thread of its own: a refused or granted policy stays on that thread.
-        let r = std::thread::spawn(|| promote_current_thread(10))
-            .join()
-            .unwrap();
+        let r = std::thread::spawn(|| {
+            let r = promote_current_thread(10);
+            (r, thread_priority::unix::thread_schedule_policy())
+        })
+        .join()
+        .unwrap();
+        use thread_priority::unix::{RealtimeThreadSchedulePolicy, ThreadSchedulePolicy};
+        let fifo = ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo);
         match r {
-            Ok(()) => {}
-            Err(e) => assert!(e.contains("CAP_SYS_NICE"), "{e}"),
+            // Granted: the thread really runs under SCHED_FIFO.
+            (Ok(()), policy) => assert_eq!(policy.ok(), Some(fifo)),
+            // Refused: the thread kept its policy, and the message says what to grant.
+            (Err(e), policy) => {
+                assert!(e.contains("CAP_SYS_NICE"), "{e}");
+                assert_ne!(policy.ok(), Some(fifo));
+            }
         }
     }
 }

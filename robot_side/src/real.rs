@@ -21,8 +21,9 @@
 //! neck's readings of the last second (the control loop reads the neck every tick) and
 //! interpolates between them.
 //!
-//! **Never run on hardware.** Tested: the bring-up up to a failing device against the fake UR
-//! controller and the fake gripper URCap (`tests/real_robot.rs`).
+//! **Never run on hardware.** Tested (`tests/robot_cli.rs`): the refusals, and that a camera
+//! that is not a V4L2 device stops the bring-up at its first step, before the fake UR
+//! controller gets a program or the fake gripper URCap a `SET`; no step past the camera has run.
 //!
 //! Must not: move anything before the agent's first command (every device starts holding where
 //! it is), or run with a mix of simulated and real devices.
@@ -68,16 +69,9 @@ fn device(device: &'static str, e: impl std::fmt::Display) -> RealError {
 #[derive(Debug, Clone, Copy, Default)]
 pub struct WallClock;
 
-/// The robot clock now: ns since the UNIX epoch.
-pub fn unix_now_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
-}
-
 impl Clock for WallClock {
     fn now_ns(&self) -> u64 {
-        unix_now_ns()
+        kubi_protocol::time::now_ns()
     }
     fn advance(&mut self, _dt_ns: u64) -> Result<(), HwError> {
         Ok(())
@@ -157,7 +151,7 @@ impl<N: Neck> RecordingNeck<N> {
 impl<N: Neck> Neck for RecordingNeck<N> {
     fn read(&mut self) -> Result<NeckPose, HwError> {
         let p = self.inner.read()?;
-        self.history.record(unix_now_ns(), p);
+        self.history.record(kubi_protocol::time::now_ns(), p);
         Ok(p)
     }
     fn set_target(&mut self, target: NeckPose) -> Result<(), HwError> {

@@ -178,9 +178,12 @@ impl UrcapSocket {
             if self.buf.contains(&b'\n') {
                 break;
             }
+            if certainly_whole(&self.buf) {
+                break;
+            }
             if complete(&self.buf) {
-                // Whole without a terminator: take a terminator or more digits that follow at
-                // once, else it is the reply.
+                // Whole without a terminator, but more digits could follow (`POS 1` of
+                // `POS 123`): take what follows at once, else it is the reply.
                 self.stream
                     .set_read_timeout(Some(Duration::from_millis(5)))
                     .map_err(io)?;
@@ -250,6 +253,14 @@ impl UrcapSocket {
     }
 }
 
+/// A reply nothing can extend: `ack`, or a value of three digits (the most a register has).
+fn certainly_whole(buf: &[u8]) -> bool {
+    let text = String::from_utf8_lossy(buf);
+    let t = text.trim();
+    t.eq_ignore_ascii_case("ack")
+        || matches!(t.split_whitespace().nth(1), Some(n) if n.len() == 3 && n.parse::<u8>().is_ok())
+}
+
 /// A reply that needs no terminator to be whole: `ack`, or `VAR n` followed by nothing more
 /// (replies come in one segment in practice; a split one is read on until it parses).
 fn complete(buf: &[u8]) -> bool {
@@ -287,12 +298,11 @@ pub fn probe(cfg: &RobotiqConfig) -> Result<RobotiqProbe, GripperError> {
     })
 }
 
-/// What the driver has done (for logs and `kubi robot check`).
+/// What the driver has done.
 #[derive(Debug, Default)]
 pub struct RobotiqStats {
-    /// Position requests sent, and polls of the position and fault registers.
+    /// Position requests sent.
     pub requests: AtomicU64,
-    pub polls: AtomicU64,
 }
 
 #[derive(Debug)]
@@ -421,7 +431,6 @@ fn drive(
             let pos = s.get("POS")?;
             let flt = s.get("FLT")?;
             *lock(&sh.position) = pos;
-            sh.stats.polls.fetch_add(1, Ordering::Relaxed);
             if flt != 0 {
                 return Err(GripperError::Fault(flt));
             }
@@ -459,7 +468,9 @@ impl Drop for RobotiqGripper {
     }
 }
 
-/// A Robotiq gripper behind a fake URCap socket, on loopback, for tests.
+/// A Robotiq gripper behind a fake URCap socket, on loopback, for tests (feature
+/// `test-support`).
+#[cfg(any(test, feature = "test-support"))]
 pub mod fake {
     use std::collections::BTreeMap;
     use std::io::{BufRead, BufReader, Write};

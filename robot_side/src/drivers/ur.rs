@@ -364,7 +364,12 @@ impl UrArm {
     fn receive(&mut self) -> Result<UrState, UrError> {
         let o = self.client.receive(self.config.timeout);
         self.log_messages();
-        self.last = UrState::from_values(&o?.values).ok_or(UrError::BadState)?;
+        self.accept(&o?)
+    }
+
+    /// A state package received now becomes the newest state.
+    fn accept(&mut self, o: &kubi_rtde::Outputs) -> Result<UrState, UrError> {
+        self.last = UrState::from_values(&o.values).ok_or(UrError::BadState)?;
         self.last_rx = Instant::now();
         Ok(self.last)
     }
@@ -405,23 +410,20 @@ impl Arm for UrArm {
     /// one — never waiting for the next: the loop keeps its own period. No package for longer
     /// than the config's timeout is an error (the controller is gone).
     fn read(&mut self) -> Result<ArmReading, HwError> {
-        let s = match self.client.try_receive().map_err(hw)? {
-            Some(o) => {
-                self.log_messages();
-                self.last = UrState::from_values(&o.values)
-                    .ok_or(UrError::BadState)
-                    .map_err(hw)?;
-                self.last_rx = Instant::now();
-                self.last
-            }
+        let newest = self.client.try_receive().map_err(hw);
+        self.log_messages();
+        let s = match newest? {
+            Some(o) => self.accept(&o).map_err(hw)?,
             None if self.last_rx.elapsed() > self.config.timeout => {
-                // Silent for too long: wait the timeout once more, then give up.
-                self.receive().map_err(hw)?
+                return Err(HwError::new(
+                    "arm",
+                    format!(
+                        "no state package for {:?}: the controller is gone",
+                        self.config.timeout
+                    ),
+                ));
             }
-            None => {
-                self.log_messages();
-                self.last
-            }
+            None => self.last,
         };
         if let Some(f) = s.fault() {
             return Err(HwError::new("arm", self.fault_text(f)));

@@ -10,8 +10,10 @@
 //!   width must be even.
 //! - **Buffers**: a row may be padded (V4L2's `bytesperline` ≥ 2 × width); a buffer shorter than
 //!   its rows, or an odd or zero size, is a [`FrameError`], never a panic: the capture counts
-//!   it and drops the frame. The output images are reused from frame to frame; the two eyes
-//!   are converted on two threads.
+//!   it and drops the frame. `SideBySide::split` reuses the images it is given; `UvcCamera`
+//!   hands its images out whole (a `StereoImage` owns them) and the next split makes new
+//!   ones — one allocation per eye and frame, no copy. The two eyes are converted on two
+//!   threads (a scoped thread per frame: measured in `cargo bench -p kubi-robot --bench uvc`).
 //! - **Calibration**: the file's `[LEFT_CAM_<res>]`/`[RIGHT_CAM_<res>]` sections (`fx fy cx cy`,
 //!   `k1 k2 p1 p2 k3`) and `[STEREO]` (`Baseline` in mm, `TY TZ` mm, `CV_<res> RX_<res> RZ_<res>`
 //!   rad) for the resolution in use (`2K` 2208×1242, `FHD` 1920×1080, `HD` 1280×720, `VGA`
@@ -24,8 +26,8 @@
 //! `robot.toml`'s `[camera] backend = "uvc"` names it. **None of this has run against a real
 //! ZED Mini or any V4L2 device** (none here, and no V4L2 virtual device).
 //!
-//! Must not: panic on any buffer or file content, allocate per frame once the images exist, or
-//! know what the frames are for.
+//! Must not: panic on any buffer or file content, copy a frame's pixels more than the
+//! conversion does, or know what the frames are for.
 
 use kubi_protocol::camera::Intrinsics;
 use kubi_protocol::jpeg::RgbImage;
@@ -401,13 +403,6 @@ pub struct UvcStats {
 /// Re-take the monotonic ↔ robot clock pair this often (frames): NTP slews the robot's clock.
 pub const CLOCK_PAIR_EVERY: u64 = 300;
 
-/// The robot's clock now, ns since the UNIX epoch.
-fn unix_now_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
-}
-
 /// A V4L2 capture of side-by-side YUYV as a [`StereoCamera`]: each frame is split into the two
 /// eyes, stamped with its V4L2 capture time on the robot's clock, and given the neck pose at
 /// that time.
@@ -446,7 +441,7 @@ impl UvcCamera {
             eyes,
             clock: ClockMap {
                 monotonic_ns: super::v4l2::monotonic_now_ns(),
-                robot_ns: unix_now_ns(),
+                robot_ns: kubi_protocol::time::now_ns(),
             },
             neck_at,
             last_sequence: None,
@@ -475,7 +470,7 @@ impl StereoCamera for UvcCamera {
         {
             self.clock = ClockMap {
                 monotonic_ns: super::v4l2::monotonic_now_ns(),
-                robot_ns: unix_now_ns(),
+                robot_ns: kubi_protocol::time::now_ns(),
             };
         }
         let stride = self.capture.format().bytes_per_line as usize;
@@ -499,16 +494,22 @@ impl StereoCamera for UvcCamera {
         }
         let stamp_ns = frame
             .monotonic_ns
-            .map_or_else(unix_now_ns, |m| self.clock.to_robot_ns(m));
+            .map_or_else(kubi_protocol::time::now_ns, |m| self.clock.to_robot_ns(m));
         if let Err(e) = self.cfg.frame.split(frame.data, stride, &mut self.eyes) {
             self.stats.bad.fetch_add(1, Ordering::Relaxed);
             return Err(err(e.to_string()));
         }
         self.stats.frames.fetch_add(1, Ordering::Relaxed);
-        let [left, right] = &self.eyes;
+        // The images go out whole (no copy); the next split makes new ones.
+        let empty = || RgbImage {
+            width: 0,
+            height: 0,
+            data: Vec::new(),
+        };
+        let [left, right] = [0, 1].map(|i| std::mem::replace(&mut self.eyes[i], empty()));
         Ok(StereoImage {
-            left: left.clone(),
-            right: right.clone(),
+            left,
+            right,
             intrinsics: self.cfg.intrinsics,
             baseline_m: self.cfg.baseline_m,
             neck: (self.neck_at)(stamp_ns),

@@ -324,10 +324,17 @@ fn ioctl<T>(file: &File, request: u64, arg: &mut T) -> std::io::Result<()> {
     }
 }
 
-/// The error of a failed `call` on the device at `path`.
-fn ioctl_error(path: &str, call: &'static str) -> impl FnOnce(std::io::Error) -> V4l2Error {
-    let path = path.to_owned();
-    move |source| V4l2Error::Ioctl { path, call, source }
+/// The error of a failed `call` on the device at `path` (the path is copied only on an error:
+/// this runs every frame).
+fn ioctl_error<'a>(
+    path: &'a str,
+    call: &'static str,
+) -> impl FnOnce(std::io::Error) -> V4l2Error + 'a {
+    move |source| V4l2Error::Ioctl {
+        path: path.to_owned(),
+        call,
+        source,
+    }
 }
 
 fn text(b: &[u8]) -> String {
@@ -516,8 +523,7 @@ impl Capture {
 
     /// Wait at most `timeout` for the next filled buffer.
     pub fn next_frame(&mut self, timeout: Duration) -> Result<Frame<'_>, V4l2Error> {
-        let p = self.path.clone();
-        let call = |call: &'static str| ioctl_error(&p, call);
+        let call = |call: &'static str| ioctl_error(&self.path, call);
         if let Some(i) = self.pending.take() {
             let mut b = self.buffer(i);
             ioctl(&self.file, QBUF, &mut b).map_err(call("VIDIOC_QBUF"))?;

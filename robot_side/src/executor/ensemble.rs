@@ -96,7 +96,7 @@ impl Blend {
     pub fn merge_old(self) -> Option<f32> {
         match self {
             Blend::Merge { old } => Some(old),
-            Blend::Lerobot => Some(0.3),
+            Blend::Lerobot => Blend::LEROBOT.merge_old(),
             Blend::Ensemble | Blend::Sync => None,
         }
     }

@@ -19,10 +19,15 @@
 use kubi_protocol::messages::NeckPose;
 use serde::{Deserialize, Serialize};
 
-/// Control ticks after a switch that count as "at the switch" for the jerk: two policy steps
-/// at 30 Hz under a 125 Hz loop (8 ticks ≈ 64 ms), the time a rate-limited setpoint takes to
-/// absorb a target step of a few hundredths of a radian.
-pub const SWITCH_JERK_TICKS: u32 = 8;
+/// How long after a switch the setpoints' jerk counts as "at the switch": about two policy
+/// steps at 30 Hz (8 ticks of a 125 Hz loop, 32 of a 500 Hz one), the time a rate-limited
+/// setpoint takes to absorb a target step of a few hundredths of a radian.
+pub const SWITCH_JERK_S: f64 = 0.064;
+
+/// Target steps kept for the medians: the first this many policy steps of a run (37 min at
+/// 30 Hz; a trial has 750). Past it the maxima go on, the medians stop growing, and the memory
+/// of a robot left in policy mode for hours stays bounded.
+pub const MEDIAN_SAMPLES: usize = 1 << 16;
 
 /// The maxima of one run (a trial): radians, rad/s³; 0 where nothing was measured.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -45,7 +50,7 @@ pub struct Smoothness {
     pub neck_target_step_max_rad: f64,
     pub neck_target_step_switch_max_rad: f64,
     /// Largest jerk of any arm joint's setpoint in policy mode, and within
-    /// [`SWITCH_JERK_TICKS`] ticks after a switch (rad/s³).
+    /// [`SWITCH_JERK_S`] after a switch (rad/s³).
     pub arm_jerk_max: f64,
     pub arm_jerk_switch_max: f64,
     /// Largest jerk of the neck's setpoints (yaw or pitch), rad/s³.
@@ -58,11 +63,16 @@ pub struct SmoothnessMeter {
     out: Smoothness,
     last_arm: Option<[f64; 6]>,
     last_neck: Option<[f64; 2]>,
-    arm_steps: Vec<f64>,
-    arm_switch_steps: Vec<f64>,
-    /// The last three setpoints (oldest first), arm joints then neck yaw/pitch.
-    history: Vec<[f64; 8]>,
-    ticks_since_switch: Option<u32>,
+    /// Per measured step, the largest joint change (for the medians; the first
+    /// [`MEDIAN_SAMPLES`]), over all steps and at switches.
+    step_samples: Vec<f64>,
+    switch_step_samples: Vec<f64>,
+    /// The last three setpoints (oldest first), arm joints then neck yaw/pitch, and how many of
+    /// them are filled.
+    history: [[f64; 8]; 3],
+    filled: usize,
+    /// Time since the last switch (`None`: none yet in this stretch of policy mode).
+    since_switch_s: Option<f64>,
 }
 
 impl SmoothnessMeter {
@@ -76,18 +86,22 @@ impl SmoothnessMeter {
     /// rest near it, so the difference is what the safety layer must absorb on resuming.
     pub fn on_step(&mut self, arm: Option<&[f64; 6]>, neck: Option<&NeckPose>, switched: bool) {
         if switched {
-            self.ticks_since_switch = Some(0);
+            self.since_switch_s = Some(0.0);
         }
         if let (Some(q), Some(prev)) = (arm, self.last_arm) {
             let d = max_abs_diff(q, &prev);
             self.out.arm_steps += 1;
             self.out.arm_target_step_max_rad = self.out.arm_target_step_max_rad.max(d);
-            self.arm_steps.push(d);
+            if self.step_samples.len() < MEDIAN_SAMPLES {
+                self.step_samples.push(d);
+            }
             if switched {
                 self.out.arm_switches += 1;
                 self.out.arm_target_step_switch_max_rad =
                     self.out.arm_target_step_switch_max_rad.max(d);
-                self.arm_switch_steps.push(d);
+                if self.switch_step_samples.len() < MEDIAN_SAMPLES {
+                    self.switch_step_samples.push(d);
+                }
             }
         }
         if let Some(q) = arm {
@@ -114,27 +128,26 @@ impl SmoothnessMeter {
         s[..6].copy_from_slice(arm);
         s[6] = neck.yaw;
         s[7] = neck.pitch;
-        if self.history.len() == 3 && dt > 0.0 {
-            let [a, b, c] = [self.history[0], self.history[1], self.history[2]];
+        if self.filled == 3 && dt > 0.0 {
+            let [a, b, c] = self.history;
             let dt3 = dt * dt * dt;
             let jerk = |i: usize| ((s[i] - 3.0 * c[i] + 3.0 * b[i] - a[i]) / dt3).abs();
             let arm_jerk = (0..6).map(jerk).fold(0.0, f64::max);
             let neck_jerk = (6..8).map(jerk).fold(0.0, f64::max);
             self.out.arm_jerk_max = self.out.arm_jerk_max.max(arm_jerk);
             self.out.neck_jerk_max = self.out.neck_jerk_max.max(neck_jerk);
+            // Half a tick of slack: the ticks' sum of `dt` must not drop the window's last one.
             if self
-                .ticks_since_switch
-                .is_some_and(|t| t < SWITCH_JERK_TICKS)
+                .since_switch_s
+                .is_some_and(|t| t + 0.5 * dt < SWITCH_JERK_S)
             {
                 self.out.arm_jerk_switch_max = self.out.arm_jerk_switch_max.max(arm_jerk);
             }
         }
-        if self.history.len() == 3 {
-            self.history.remove(0);
-        }
-        self.history.push(s);
-        if let Some(t) = &mut self.ticks_since_switch {
-            *t = t.saturating_add(1);
+        self.history = [self.history[1], self.history[2], s];
+        self.filled = (self.filled + 1).min(3);
+        if let Some(t) = &mut self.since_switch_s {
+            *t += dt;
         }
     }
 
@@ -142,15 +155,15 @@ impl SmoothnessMeter {
     pub fn reset_motion(&mut self) {
         self.last_arm = None;
         self.last_neck = None;
-        self.history.clear();
-        self.ticks_since_switch = None;
+        self.filled = 0;
+        self.since_switch_s = None;
     }
 
     /// The maxima so far, with the medians of the target steps.
     pub fn result(&self) -> Smoothness {
         Smoothness {
-            arm_target_step_p50_rad: median(&self.arm_steps),
-            arm_target_step_switch_p50_rad: median(&self.arm_switch_steps),
+            arm_target_step_p50_rad: median(&self.step_samples),
+            arm_target_step_switch_p50_rad: median(&self.switch_step_samples),
             ..self.out
         }
     }
@@ -257,7 +270,7 @@ mod tests {
         assert_eq!(r.neck_jerk_max, 0.0);
         // Past the switch window the switch maximum stops growing.
         let mut m2 = m.clone();
-        for _ in 0..SWITCH_JERK_TICKS {
+        for _ in 0..(SWITCH_JERK_S / dt).round() as usize {
             m2.on_tick(&[0.0; 6], &n, dt);
         }
         let before = m2.result().arm_jerk_switch_max;

@@ -6,8 +6,9 @@
 //! llvmpipe (`swrast_dri.so`) crashed with a general protection fault in a camera thread about
 //! once in 150–400 trials (sessions 11 and 13, twice on a trial boundary, when one simulator's
 //! EGL context was made or torn down while the other rendered). Serializing the GL work is the
-//! mitigation; the crash was too rare to show that it is gone. Renders are deterministic, so the
-//! lock changes no frame.
+//! mitigation; the crash was too rare to show that it is gone. In lockstep (the deterministic
+//! evaluation) the lock changes no frame; in real time two simulators' renders now wait for
+//! each other, so under load a camera may skip more frames.
 
 use std::sync::{Arc, Mutex};
 
@@ -38,7 +39,7 @@ impl Default for SimCameraConfig {
 }
 
 /// Held around every GL call of every simulated camera in the process (module docs).
-pub static RENDER_LOCK: Mutex<()> = Mutex::new(());
+static RENDER_LOCK: Mutex<()> = Mutex::new(());
 
 fn render_lock() -> std::sync::MutexGuard<'static, ()> {
     RENDER_LOCK.lock().unwrap_or_else(|p| p.into_inner())
