@@ -1142,7 +1142,8 @@ mod tests {
             s.command(Mode::Teleop, &cmd, 0),
             Verdict::Rejected(Rejection::Workspace)
         );
-        // Started outside (at `out`): further out is refused on the way, back in is allowed.
+        // Started outside (at `out`): a target further out is refused whole, back in is allowed
+        // (the per-setpoint rule: `an_arm_outside_its_space_may_move_back_in_but_not_deeper`).
         let mut s = ur5_safety(out, None, b);
         teleop(&mut s, 0);
         s.tick(0);
@@ -1185,5 +1186,64 @@ mod tests {
         );
         let p = s.tick(168 * MS);
         assert!((p.arm[1] - (-0.2 + 0.012)).abs() < 1e-9, "{:?}", p.arm);
+    }
+    /// An arm that starts outside its space (the tool 5 cm under the lowest height) may move
+    /// only if each setpoint is no deeper than the one before: a path back in runs, a path that
+    /// first dips deeper is stopped at its first step.
+    #[test]
+    fn an_arm_outside_its_space_may_move_back_in_but_not_deeper() {
+        let z = |q: &[f64; 6]| 0.5 + q[1] - 2.0 * q[2] * (1.0 - q[2]);
+        let start = Setpoints {
+            arm: [0.0, -0.45, 0.0, 0.0, 0.0, 0.0],
+            gripper: 0.0,
+            neck: NeckPose::default(),
+        };
+        let make = || {
+            Safety::new(
+                SafetyConfig {
+                    min_tool_z: 0.1,
+                    ..SafetyConfig::default()
+                },
+                tool_point_only(move |q: &[f64; 6]| Vector3::new(0.0, 0.0, z(q))),
+                start,
+            )
+        };
+        assert!((z(&start.arm) - 0.05).abs() < 1e-12, "outside by 5 cm");
+        let run = |s: &mut Safety, target: [f64; 6]| {
+            teleop(s, 0);
+            s.tick(0);
+            let cmd = Command {
+                arm_joints: Some(target),
+                ..Default::default()
+            };
+            assert_eq!(
+                s.command(Mode::Teleop, &cmd, 0),
+                Verdict::Accepted,
+                "the target is inside"
+            );
+            let mut lowest = f64::INFINITY;
+            for k in 1..=100 {
+                s.command(Mode::Teleop, &cmd, k * 8 * MS);
+                lowest = lowest.min(z(&s.tick(k * 8 * MS).arm));
+            }
+            (s.setpoints().arm, lowest)
+        };
+        // Straight back up (q1 only): every step is less deep; it arrives.
+        let mut s = make();
+        let (end, lowest) = run(&mut s, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        assert!(
+            (end[1] - 0.0).abs() < 1e-9 && lowest >= 0.05 - 1e-12,
+            "{end:?} {lowest}"
+        );
+        assert_eq!(s.counters().workspace, 0);
+        // Up while q2 swings through its dip: the first steps go deeper; refused there.
+        let mut s = make();
+        let (end, lowest) = run(&mut s, [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
+        assert!(
+            lowest >= 0.05 - 1e-12,
+            "never deeper than it started: {lowest}"
+        );
+        assert_eq!(end, start.arm, "stopped at once");
+        assert!(s.counters().workspace >= 1);
     }
 }
