@@ -1,14 +1,14 @@
 //! The simulated head camera: two MuJoCo cameras rendered offscreen (EGL; Mesa llvmpipe on
 //! machines without a GPU).
 //!
-//! Every renderer's creation, rendering and destruction in the process takes one lock
-//! ([`RENDER_LOCK`]): with two simulators in one process (`kubi eval --jobs 2`), Mesa's
-//! llvmpipe (`swrast_dri.so`) crashed with a general protection fault in a camera thread about
-//! once in 150–400 trials (sessions 11 and 13, twice on a trial boundary, when one simulator's
-//! EGL context was made or torn down while the other rendered). Serializing the GL work is the
-//! mitigation; the crash was too rare to show that it is gone. In lockstep (the deterministic
-//! evaluation) the lock changes no frame; in real time two simulators' renders now wait for
-//! each other, so under load a camera may skip more frames.
+//! Every renderer's creation and destruction in the process takes one lock ([`RENDER_LOCK`]):
+//! with two simulators in one process (`kubi eval --jobs 2`), Mesa's llvmpipe
+//! (`swrast_dri.so`) crashed with a general protection fault in a camera thread about once in
+//! 150–400 trials (sessions 11 and 13; both of session 13's on a trial boundary, when one
+//! simulator's EGL context was made or torn down while the other rendered). Serializing the
+//! contexts' making and unmaking is the mitigation; the crash was too rare to show that it is
+//! gone. Rendering itself is not serialized (in real time two cameras would wait for each
+//! other and skip frames), and no frame changes.
 
 use std::sync::{Arc, Mutex};
 
@@ -38,7 +38,7 @@ impl Default for SimCameraConfig {
     }
 }
 
-/// Held around every GL call of every simulated camera in the process (module docs).
+/// Held while a simulated camera's GL context is made or torn down (module docs).
 static RENDER_LOCK: Mutex<()> = Mutex::new(());
 
 fn render_lock() -> std::sync::MutexGuard<'static, ()> {
@@ -107,7 +107,6 @@ impl SimCamera {
             .renderer
             .as_mut()
             .ok_or_else(|| HwError::new("sim camera", "the renderer is gone"))?;
-        let _gl = render_lock();
         renderer.set_camera(MjvCamera::new_fixed(self.ids.cam[eye]));
         renderer.sync_data(&mut self.data).map_err(err)?;
         renderer.render().map_err(err)?;
