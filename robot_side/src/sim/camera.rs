@@ -1,14 +1,5 @@
 //! The simulated head camera: two MuJoCo cameras rendered offscreen (EGL; Mesa llvmpipe on
 //! machines without a GPU).
-//!
-//! Every renderer's creation and destruction in the process takes one lock ([`RENDER_LOCK`]):
-//! with two simulators in one process (`kubi eval --jobs 2`), Mesa's llvmpipe
-//! (`swrast_dri.so`) crashed with a general protection fault in a camera thread about once in
-//! 150–400 trials (sessions 11 and 13; both of session 13's on a trial boundary, when one
-//! simulator's EGL context was made or torn down while the other rendered). Serializing the
-//! contexts' making and unmaking is the mitigation; the crash was too rare to show that it is
-//! gone. Rendering itself is not serialized (in real time two cameras would wait for each
-//! other and skip frames), and no frame changes.
 
 use std::sync::{Arc, Mutex};
 
@@ -38,21 +29,13 @@ impl Default for SimCameraConfig {
     }
 }
 
-/// Held while a simulated camera's GL context is made or torn down (module docs).
-static RENDER_LOCK: Mutex<()> = Mutex::new(());
-
-fn render_lock() -> std::sync::MutexGuard<'static, ()> {
-    RENDER_LOCK.lock().unwrap_or_else(|p| p.into_inner())
-}
-
 /// Renders the scene's stereo cameras. Create it on the thread that will use it.
 #[derive(Debug)]
 pub struct SimCamera {
     world: Arc<Mutex<SimWorld>>,
     data: MjData<Arc<MjModel>>,
     ids: Ids,
-    /// `None` only while dropping (the context is torn down under [`RENDER_LOCK`]).
-    renderer: Option<MjRenderer>,
+    renderer: MjRenderer,
     cfg: SimCameraConfig,
     start_ns: u64,
 }
@@ -74,23 +57,20 @@ impl SimCamera {
                 ),
             ));
         }
-        let renderer = {
-            let _gl = render_lock();
-            MjRenderer::builder()
-                .width(cfg.width)
-                .height(cfg.height)
-                .rgb(true)
-                .depth(false)
-                .camera(MjvCamera::new_fixed(ids.cam[0]))
-                .build(&model)
-                .map_err(|e| HwError::new("sim camera", format!("EGL renderer: {e:?}")))?
-        };
+        let renderer = MjRenderer::builder()
+            .width(cfg.width)
+            .height(cfg.height)
+            .rgb(true)
+            .depth(false)
+            .camera(MjvCamera::new_fixed(ids.cam[0]))
+            .build(&model)
+            .map_err(|e| HwError::new("sim camera", format!("EGL renderer: {e:?}")))?;
         let data = MjData::new(model);
         Ok(SimCamera {
             world,
             data,
             ids,
-            renderer: Some(renderer),
+            renderer,
             cfg,
             start_ns: sim.start_ns(),
         })
@@ -103,14 +83,12 @@ impl SimCamera {
 
     fn render_eye(&mut self, eye: usize) -> Result<RgbImage, HwError> {
         let err = |e| HwError::new("sim camera", format!("render: {e:?}"));
-        let renderer = self
+        self.renderer
+            .set_camera(MjvCamera::new_fixed(self.ids.cam[eye]));
+        self.renderer.sync_data(&mut self.data).map_err(err)?;
+        self.renderer.render().map_err(err)?;
+        let rgb = self
             .renderer
-            .as_mut()
-            .ok_or_else(|| HwError::new("sim camera", "the renderer is gone"))?;
-        renderer.set_camera(MjvCamera::new_fixed(self.ids.cam[eye]));
-        renderer.sync_data(&mut self.data).map_err(err)?;
-        renderer.render().map_err(err)?;
-        let rgb = renderer
             .rgb_flat()
             .ok_or_else(|| HwError::new("sim camera", "no RGB buffer"))?;
         Ok(RgbImage {
@@ -118,13 +96,6 @@ impl SimCamera {
             height: self.cfg.height,
             data: rgb.to_vec(),
         })
-    }
-}
-
-impl Drop for SimCamera {
-    fn drop(&mut self) {
-        let _gl = render_lock();
-        drop(self.renderer.take());
     }
 }
 
