@@ -321,7 +321,8 @@ pub fn run(layout: &Layout, kubi: &Path, o: &Options) -> Result<()> {
     };
     // An evaluation that a signal killed is run again (it resumes from its trials.jsonl): Mesa's
     // llvmpipe has crashed in a simulator's camera thread about once in a few hundred trials
-    // with two simulators at once (robot_side/src/sim/camera.rs). A plain failure is not retried.
+    // with two simulators at once (docs/evaluation.md, "A known crash"). A plain failure is not
+    // retried.
     let eval_stage = |name: &str, mut cmd: Command| -> Result<()> {
         use std::os::unix::process::ExitStatusExt;
         layout.apply(&mut cmd);
