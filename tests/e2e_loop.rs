@@ -6,8 +6,10 @@
 //! Rust steps are asserted on their typed reports. Success at the task is not expected at this scale; that the
 //! robot moves under the policy, with every query answered and nothing rejected, is.
 //!
-//! Needs PyTorch in `models/train/.venv` (`cargo xtask setup --train`), hence the feature
-//! `train-e2e`; `cargo xtask test` installs it and runs this as its own step.
+//! Needs PyTorch in `models/train/.venv` (`cargo xtask setup --train`), so it is `#[ignore]`d in
+//! a plain `cargo test`; `cargo xtask test` installs PyTorch and runs it as its own step with
+//! `--ignored` (built with everything else: a feature of its own would rebuild the `kubi` crate
+//! and every test binary of it for this one step).
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
 use std::io::{BufRead, BufReader};
@@ -48,6 +50,7 @@ fn run(cmd: &mut Command, what: &str) -> String {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs PyTorch in models/train/.venv: `cargo xtask test` runs it (or add `-- --ignored`)"]
 async fn collect_train_export_serve_act() {
     let py = python();
     let dir = tempfile::tempdir().unwrap();

@@ -5,9 +5,11 @@
 //! `kubi_robot::pacing::Pacer`, as the agent's control thread is; beside it a thread does a ZED
 //! Mini frame's work at 30 Hz (2560×720 YUYV split into two eyes, two JPEGs).
 //!
-//! Six runs of the same loop: normal priority and `SCHED_FIFO` 80 (where the OS allows it;
-//! otherwise said and skipped), each without the camera's work (the baseline), and with it,
-//! the whole wait slept and the last 200 µs spun.
+//! First the floor: the pacer alone (no RTDE, no fake, no camera), i.e. how late this OS wakes
+//! a sleeping thread, which no work in the loop can beat. Then six runs of the real loop:
+//! normal priority and `SCHED_FIFO` 80 (where the OS allows it; otherwise said and skipped),
+//! each without the camera's work (the baseline), and with it, the whole wait slept and the
+//! last 200 µs spun.
 //! Printed per run: the period error (|release − previous release − 2 ms|) and the lateness
 //! after the due time, p50 / p99 / max, and the overruns.
 //!
@@ -62,7 +64,9 @@ struct Run {
     overruns: u64,
 }
 
-fn control(arm: &mut UrArm, spin: Duration, q0: [f64; 6]) -> Run {
+/// The tick's work: the state in, a setpoint out (a slow sine on joint 0); `None`: no work
+/// (the floor).
+fn control(mut arm: Option<&mut UrArm>, spin: Duration, q0: [f64; 6]) -> Run {
     let pacer = Pacer::new(PERIOD, spin);
     let mut last: Option<Instant> = None;
     let mut run = Run {
@@ -80,12 +84,13 @@ fn control(arm: &mut UrArm, spin: Duration, q0: [f64; 6]) -> Run {
         last = Some(now);
         run.late_ms.push(w.late.as_secs_f64() * 1e3);
         run.overruns += u64::from(w.overrun);
-        // The tick's work: the state in, a setpoint out (a slow sine on joint 0).
-        let r = arm.read().unwrap();
-        let mut q = q0;
-        q[0] += 0.05 * (k as f64 * PERIOD.as_secs_f64()).sin();
-        std::hint::black_box(r);
-        arm.set_target(&q).unwrap();
+        if let Some(arm) = arm.as_deref_mut() {
+            let r = arm.read().unwrap();
+            let mut q = q0;
+            q[0] += 0.05 * (k as f64 * PERIOD.as_secs_f64()).sin();
+            std::hint::black_box(r);
+            arm.set_target(&q).unwrap();
+        }
     }
     run
 }
@@ -101,6 +106,10 @@ fn main() {
         "| priority | spin | period error p50 / p99 / max (ms) | late p50 / p99 / max (ms) | overruns |"
     );
     println!("|---|---|---|---|---|");
+    let floor = std::thread::spawn(move || control(None, Duration::ZERO, q0))
+        .join()
+        .unwrap();
+    print_row("floor: the pacer alone, normal, no camera", 0, &floor, 0);
     // The baseline in the same run: no camera work beside the loop.
     let runs = [
         (false, 0u64, false),
@@ -126,7 +135,7 @@ fn main() {
                     }
                     return Err(e);
                 }
-                let run = control(&mut arm, Duration::from_micros(spin_us), q0);
+                let run = control(Some(&mut arm), Duration::from_micros(spin_us), q0);
                 stop.store(true, Ordering::Relaxed);
                 let frames = cam.map_or(0, |c| c.join().unwrap());
                 drop(arm);
@@ -144,19 +153,21 @@ fn main() {
                 }
             );
             match r {
-                Ok((run, frames)) => {
-                    let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
-                    let (pe50, pe99) = p50_p99(run.period_err_ms.clone());
-                    let (l50, l99) = p50_p99(run.late_ms.clone());
-                    println!(
-                        "| {name} | {spin_us} µs | {pe50:.3} / {pe99:.3} / {:.3} | {l50:.3} / {l99:.3} / {:.3} | {} (camera frames {frames}) |",
-                        max(&run.period_err_ms),
-                        max(&run.late_ms),
-                        run.overruns
-                    );
-                }
+                Ok((run, frames)) => print_row(&name, spin_us, &run, frames),
                 Err(e) => println!("| {name} | {spin_us} µs | skipped: {e} | | |"),
             }
         }
     }
+}
+
+fn print_row(name: &str, spin_us: u64, run: &Run, frames: u64) {
+    let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+    let (pe50, pe99) = p50_p99(run.period_err_ms.clone());
+    let (l50, l99) = p50_p99(run.late_ms.clone());
+    println!(
+        "| {name} | {spin_us} µs | {pe50:.3} / {pe99:.3} / {:.3} | {l50:.3} / {l99:.3} / {:.3} | {} (camera frames {frames}) |",
+        max(&run.period_err_ms),
+        max(&run.late_ms),
+        run.overruns
+    );
 }

@@ -134,14 +134,13 @@ enum Cmd {
     },
 }
 
-/// Features that default builds leave out (hardware backends, the training e2e test); clippy
-/// checks them.
-const OPTIONAL_FEATURES: &str =
-    "kubi-operator/dynamixel,kubi-robot/dynamixel,kubi-operator/openxr,kubi/train-e2e";
-/// The features `cargo test` builds with (the e2e step adds `kubi/train-e2e`, which only
-/// enables that test): one feature set for every test step, so no crate is compiled twice. A
-/// separate `-p kubi-operator --features openxr` step recompiled ~half the workspace with other
-/// feature unification (548 s of a 2350 s run, session 9).
+/// Features that default builds leave out (hardware backends, OpenXR); clippy checks them.
+const OPTIONAL_FEATURES: &str = "kubi-operator/dynamixel,kubi-robot/dynamixel,kubi-operator/openxr";
+/// The features `cargo test` builds with: one feature set for every test step, so no crate is
+/// compiled twice. A separate `-p kubi-operator --features openxr` step recompiled ~half the
+/// workspace with other feature unification (548 s of a 2350 s run, session 9); the e2e loop's
+/// own feature (until session 14) rebuilt the `kubi` crate and its test binaries for that one
+/// step (34 s of a clean run), so the loop is now an `#[ignore]`d test run with `--ignored`.
 const TEST_FEATURES: &str = "kubi-operator/openxr";
 
 fn main() -> ExitCode {
@@ -320,6 +319,13 @@ fn test(layout: &Layout, no_lint: bool, train: bool, extra: &[String]) -> Result
                 // in the same build as everything else, so nothing compiles twice.
                 cmd.args(["--workspace", "--features", TEST_FEATURES]);
             }
+            if !names_targets(extra) {
+                // Libraries, binaries and integration tests, as `cargo test` would, less the
+                // examples (which clippy `--all-targets` has already compiled: building them
+                // again cost 59 s of a clean run's CPU) and the doc tests (there are none:
+                // code in the docs is `text`).
+                cmd.arg("--tests");
+            }
             cmd.args(extra);
             // The recorder's Python cross-check must run here (the venv was just built): a
             // caller's KUBI_SKIP_PYTHON cannot turn it into a skip.
@@ -342,20 +348,21 @@ fn test(layout: &Layout, no_lint: bool, train: bool, extra: &[String]) -> Result
                 run::status(&mut cmd)
             });
             step("e2e training loop", &mut || {
-                // `--workspace` keeps the dependencies' features as `cargo test` unified them
-                // (with `-p kubi` half the workspace would be rebuilt with other features).
+                // `--workspace` and the same features keep the build `cargo test` made (with
+                // `-p kubi` half the workspace would be rebuilt with other features); the loop
+                // is `#[ignore]`d in plain runs (it needs PyTorch).
                 let mut cmd = cargo(
                     layout,
                     &[
                         "test",
                         "--workspace",
                         "--features",
-                        &format!("{TEST_FEATURES},kubi/train-e2e"),
+                        TEST_FEATURES,
                         "--test",
                         "e2e_loop",
                     ],
                 );
-                cmd.args(["--", "--nocapture"]);
+                cmd.args(["--", "--ignored", "--nocapture"]);
                 cmd.env("RUST_TEST_THREADS", TEST_THREADS);
                 run::status(&mut cmd)
             });
@@ -385,6 +392,28 @@ fn names_package(args: &[String]) -> bool {
     args.iter()
         .take_while(|a| *a != "--")
         .any(|a| a.starts_with("-p") || a.starts_with("--package"))
+}
+
+/// Whether the arguments for `cargo test` choose their own targets (`--test NAME`, `--lib`, …).
+fn names_targets(args: &[String]) -> bool {
+    const SELECT: [&str; 10] = [
+        "--lib",
+        "--bin",
+        "--bins",
+        "--test",
+        "--tests",
+        "--example",
+        "--examples",
+        "--bench",
+        "--benches",
+        "--doc",
+    ];
+    args.iter().take_while(|a| *a != "--").any(|a| {
+        a == "--all-targets"
+            || SELECT
+                .iter()
+                .any(|s| a == s || a.starts_with(&format!("{s}=")))
+    })
 }
 
 #[cfg(test)]
@@ -436,5 +465,24 @@ mod tests {
         assert!(names_package(&args(&["--package=kubi-link"])));
         assert!(!names_package(&args(&["codec", "--", "-p"])));
         assert!(!names_package(&[]));
+    }
+
+    #[test]
+    fn target_selection() {
+        let args = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        assert!(names_targets(&args(&["--test", "policy_cli"])));
+        assert!(names_targets(&args(&["-p", "kubi", "--lib"])));
+        assert!(names_targets(&args(&["--bin=kubi"])));
+        assert!(names_targets(&args(&["--doc"])));
+        assert!(!names_targets(&args(&[
+            "-p",
+            "kubi-link",
+            "--",
+            "--test-threads",
+            "1"
+        ])));
+        assert!(!names_targets(&args(&["codec", "--", "--lib"])));
+        assert!(!names_targets(&args(&["--tests-are-not-a-flag"])));
+        assert!(!names_targets(&[]));
     }
 }
