@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
-"""Session 13 (issue #13): the latency sweep's table, from the committed per-trial files
-beside this script (s13-latency-*-trials.jsonl, written by `kubi eval`; the commands are in
-s13-commands.sh). Every number printed comes from those lines: the outcome and class of each
+"""Sessions 13-14 (issue #13): the latency sweep's table, from the committed per-trial files
+beside this script (s13-latency-*-trials.jsonl and session 14's K = 2 runs,
+s14-latency-*-trials.jsonl, written by `kubi eval`; the commands are in s13-commands.sh and
+s14-commands.sh). Every number printed comes from those lines: the outcome and class of each
 trial, the agent's counters, and the smoothness maxima (`smoothness`) of the trial's policy
 mode. Run: python3 docs/results/experiment-cpu/s13-latency.py
 """
@@ -53,15 +54,15 @@ def row(name, trials, base=None):
 
 
 def main():
-    files = sorted(glob.glob(os.path.join(HERE, "s13-latency-*-trials.jsonl")))
+    files = sorted(glob.glob(os.path.join(HERE, "s1[34]-latency-*-trials.jsonl")))
     det, dep = {}, {}
     for f in files:
         name = os.path.basename(f)
-        m = re.match(r"s13-latency-det-k(\d+)-([a-z-]+)-trials\.jsonl", name)
+        m = re.match(r"s1[34]-latency-det-k(\d+)-([a-z-]+)-trials\.jsonl", name)
         if m:
             det[(int(m.group(1)), m.group(2))] = load(f)
             continue
-        m = re.match(r"s13-latency-dep-(\d+)ms-j(\d+)-trials\.jsonl", name)
+        m = re.match(r"s1[34]-latency-dep-(\d+)ms-j(\d+)-trials\.jsonl", name)
         if m:
             dep[(int(m.group(1)), int(m.group(2)))] = load(f)
     head = (
