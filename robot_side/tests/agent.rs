@@ -180,6 +180,10 @@ async fn paced_rates_state_125_hz_frames_30_hz() {
     tokio::time::sleep(Duration::from_millis(500)).await;
     states.drain();
     frames.drain();
+    // States are telemetry: Zenoh drops one that waits over 1 ms for the transmit queue
+    // (QoS by design, the next state supersedes it), which a start-up starved of CPU can cause
+    // (seen once in a clean CI run on 2 cores). The measured window must lose none.
+    let missed_before = states.stats().missed();
     let window = Duration::from_secs(3);
     tokio::time::sleep(window).await;
     let s = states.drain();
@@ -210,7 +214,7 @@ async fn paced_rates_state_125_hz_frames_30_hz() {
     );
     // Consecutive steps, nothing lost on loopback.
     assert!(s.windows(2).all(|w| w[1].msg.step == w[0].msg.step + 1));
-    assert_eq!(states.stats().missed(), 0);
+    assert_eq!(states.stats().missed(), missed_before);
     rig.robot.stop().unwrap();
 }
 
