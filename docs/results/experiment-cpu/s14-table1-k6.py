@@ -1,0 +1,60 @@
+#!/usr/bin/env python3
+"""Session 14 (issue #13): kubi's executor at 200 ms of reply latency (K = 6 frames) on
+Table I's 176 trials, against the same model with no added latency (Table I itself,
+s12-table1-neck-trials.jsonl), from the committed per-trial files beside this script
+(s14-table1-k6-ensemble-trials.jsonl; the command is in s14-commands.sh). Trials are
+matched by placement (grid, seed, trial): the apple starts at the same place in both.
+Run: python3 docs/results/experiment-cpu/s14-table1-k6.py
+"""
+
+import json
+import os
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def load(name):
+    with open(os.path.join(HERE, name)) as f:
+        return {(t["position"], t["seed"], t["trial"]): t for t in map(json.loads, filter(str.strip, f))}
+
+
+def rate(trials, pick=lambda t: True):
+    sel = [t for t in trials if pick(t)]
+    return sum(t["class"] == "success" for t in sel), len(sel)
+
+
+def main():
+    k0 = load("s12-table1-neck-trials.jsonl")
+    k6 = load("s14-table1-k6-ensemble-trials.jsonl")
+    keys = sorted(k6)
+    a = [k0[k] for k in keys if k in k0]
+    b = [k6[k] for k in keys if k in k0]
+    print(f"{len(b)} placements with both runs (of 176)\n")
+    print("| added latency | all | in view | out of view | wholly out | failures | gaps, stalls | uncovered after the first chunk | model |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, ts in (("0 ms (Table I)", a), ("200 ms (K = 6)", b)):
+        ok, n = rate(ts)
+        iv = rate(ts, lambda t: t["in_view"])
+        ov = rate(ts, lambda t: not t["in_view"])
+        wo = rate(ts, lambda t: all(v == "outside" for v in t["rest_visibility"]))
+        fails = {}
+        for t in ts:
+            if t["class"] != "success":
+                fails[t["class"]] = fails.get(t["class"], 0) + 1
+        c = lambda k: sum(t["counters"].get(k, 0) for t in ts)
+        hashes = ",".join(sorted({t["policy_hash"][:12] for t in ts}))
+        fail_s = ", ".join(f"{v} {k}" for k, v in sorted(fails.items())) or "—"
+        print(f"| {name} | {ok}/{n} | {iv[0]}/{iv[1]} | {ov[0]}/{ov[1]} | {wo[0]}/{wo[1]} | {fail_s} | "
+              f"{c('policy_gaps')}, {c('policy_stalls')} | {c('policy_uncovered') - c('policy_waiting')} | {hashes} |")
+    ok0, _ = rate(a)
+    ok6, _ = rate(b)
+    if ok0:
+        print(f"\n200 ms keeps {ok6}/{ok0} = {ok6 / ok0:.3f} of the 0 ms successes (the issue's goal: >= 0.95)")
+    up = [k for k in keys if k in k0 and k6[k]["class"] == "success" and k0[k]["class"] != "success"]
+    down = [k for k in keys if k in k0 and k6[k]["class"] != "success" and k0[k]["class"] == "success"]
+    print(f"placements that succeed only at 200 ms: {up}")
+    print(f"placements that succeed only at 0 ms: {[(k, k6[k]['class']) for k in down]}")
+
+
+if __name__ == "__main__":
+    main()
