@@ -410,9 +410,10 @@ fn names_targets(args: &[String]) -> bool {
     ];
     args.iter().take_while(|a| *a != "--").any(|a| {
         a == "--all-targets"
-            || SELECT
-                .iter()
-                .any(|s| a == s || a.starts_with(&format!("{s}=")))
+            || SELECT.iter().any(|s| {
+                a.strip_prefix(s)
+                    .is_some_and(|r| r.is_empty() || r.starts_with('='))
+            })
     })
 }
 

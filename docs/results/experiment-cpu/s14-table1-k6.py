@@ -4,6 +4,7 @@ Table I's 176 trials, against the same model with no added latency (Table I itse
 s12-table1-neck-trials.jsonl), from the committed per-trial files beside this script
 (s14-table1-k6-ensemble-trials.jsonl; the command is in s14-commands.sh). Trials are
 matched by placement (grid, seed, trial): the apple starts at the same place in both.
+It also prints the scripted expert's count on the same plan (s13-expert-table1-trials.jsonl).
 Run: python3 docs/results/experiment-cpu/s14-table1-k6.py
 """
 
@@ -54,6 +55,13 @@ def main():
     down = [k for k in keys if k in k0 and k6[k]["class"] != "success" and k0[k]["class"] == "success"]
     print(f"placements that succeed only at 200 ms: {up}")
     print(f"placements that succeed only at 0 ms: {[(k, k6[k]['class']) for k in down]}")
+    # The scripted expert (the oracle, no model: policy_hash "oracle") on the same plan.
+    ex = list(load("s13-expert-table1-trials.jsonl").values())
+    ok, n = rate(ex)
+    ov = rate(ex, lambda t: not t["in_view"])
+    seeds = sorted({t["seed"] for t in ex})
+    print(f"\nscripted expert (oracle), Table I's plan: {ok}/{n}, out of view {ov[0]}/{ov[1]}, seeds {seeds}, "
+          f"{176 - n} of 176 not yet run")
 
 
 if __name__ == "__main__":
