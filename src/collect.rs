@@ -5,14 +5,23 @@
 //! ([`SimRobot`]) with the apple at the episode's position, the scripted expert through the
 //! operator app (head tracker, eye tracker and leader arm → HMD view, neck command, gaze, arm
 //! command: the same data path as a person), the in-process recorder writing one file; the
-//! outcome is the sim's ground truth (`scene::plate_check`). It runs in real time (the operator
-//! app is a real-time loop), not lockstep.
+//! outcome is the sim's ground truth (`scene::plate_check`).
+//!
+//! Time: lockstep by default. The robot ([`AgentConfig::teleop_lockstep`]) and the operator app
+//! ([`LockstepClock`]) run in step on the sim's clock, started at a fixed epoch, as fast as the
+//! machine computes: the same seed records the same episodes, message for message and byte
+//! for byte, on any machine (`docs/design/lockstep-collection.md`). `--real-time` runs both
+//! on the wall clock, as a person's session does: what is recorded then depends on the
+//! machine's speed.
+//!
+//! [`AgentConfig::teleop_lockstep`]: kubi_robot::agent::AgentConfig::teleop_lockstep
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use kubi_link::{Link, LinkConfig};
+use kubi_operator::app::LockstepClock;
 use kubi_operator::expert::{ExpertConfig, NeckMode, Perturbation};
 use kubi_operator::projection::ViewMode;
 use kubi_operator::session::{SessionConfig, run_scripted};
@@ -20,6 +29,7 @@ use kubi_protocol::messages::{EpisodeInfo, OperatorMode, Outcome};
 use kubi_protocol::rand::SplitMix64;
 use kubi_record::EpisodeSummary;
 use kubi_record::{Recorder, RecorderConfig, RecorderEvent};
+use kubi_robot::agent::TimeMode;
 use kubi_robot::config::RobotConfig;
 use kubi_robot::sim::{SimRobot, SimSetup};
 use kubi_robot_model::scene;
@@ -109,7 +119,20 @@ pub struct CollectArgs {
     /// Vary the reaction time per episode: uniform in `--reaction-s` × (1 ± this fraction).
     #[arg(long, default_value_t = 0.0)]
     pub vary_reaction: f64,
+    /// Run on the wall clock (the robot paced, the operator app at `--hz`), as a person's
+    /// session runs, instead of lockstep: what is recorded then depends on the machine's speed
+    /// (this 2-core VM's camera gave 7–29 Hz), and the same seed records different episodes.
+    /// Lockstep (the default) records, for one seed, the same messages on any machine, stamped
+    /// on the sim clock from a fixed epoch (2026-01-01T00:00:00Z), as fast as it computes.
+    #[arg(long)]
+    pub real_time: bool,
 }
+
+/// The sim clock at every lockstep episode's start (the deterministic evaluation's epoch).
+pub const LOCKSTEP_START_NS: u64 = crate::policy::DETERMINISTIC_START_NS;
+
+/// Longest wall-clock wait of either side for the other in a lockstep episode.
+const LOCKSTEP_PATIENCE: Duration = Duration::from_secs(20);
 
 /// How the expert of one episode behaves (drawn from the episode's seed).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -189,7 +212,15 @@ pub struct EpisodeLine {
     /// The episode's expert (`None` in lines written before it was recorded).
     #[serde(default)]
     pub expert: Option<ExpertLine>,
+    /// Recorded in lockstep (`false`: on the wall clock; absent: before lockstep existed, so
+    /// on the wall clock).
+    #[serde(default)]
+    pub lockstep: bool,
+    /// The episode's length: sim time in lockstep, wall-clock time otherwise.
     pub seconds: f64,
+    /// The wall-clock time it took (absent in lines written before it was recorded).
+    #[serde(default)]
+    pub wall_seconds: Option<f64>,
     pub frames: u64,
     pub file: String,
     pub software: String,
@@ -288,8 +319,10 @@ pub struct EpisodeRecord {
     pub apple: [f64; 3],
     pub outcome: Outcome,
     pub check: PlateCheck,
-    /// How long the scripted session ran, s (0 if it failed to run).
+    /// How long the scripted session ran, s (0 if it failed to run): sim time in lockstep.
     pub seconds: f64,
+    /// The wall-clock time the episode took, s.
+    pub wall_seconds: f64,
     pub frames_published: u64,
     /// Why the scripted session failed, when it did (the episode is then a failure).
     pub session_error: Option<String>,
@@ -322,6 +355,9 @@ pub fn plan(a: &CollectArgs) -> Result<Vec<(usize, [f64; 3])>> {
         .context("--width/--height: the models could not train on these images")?;
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
+    }
+    if !(1.0..=1000.0).contains(&a.hmd.hz) {
+        bail!("--hz must be within 1..1000 Hz");
     }
     if !(0.0..0.9).contains(&a.vary_pace)
         || !(0.0..0.9).contains(&a.vary_head_lag)
@@ -389,10 +425,28 @@ pub async fn run(
         ..Default::default()
     };
     let mut episodes = Vec::with_capacity(plan.len());
+    let lockstep = !a.real_time;
     let done: std::collections::BTreeSet<usize> = if a.resume {
         std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
         set_aside_torn(&a.out)?;
-        done_episodes(&a.out)?.iter().map(|e| e.index).collect()
+        let lines = done_episodes(&a.out)?;
+        if let Some(other) = lines.iter().find(|e| e.lockstep != lockstep) {
+            let mode = |l: bool| if l { "lockstep" } else { "real time" };
+            bail!(
+                "--resume: episode {} in {} was recorded in {}, this run is in {}: one folder, \
+                 one way of recording (use another --out, or {})",
+                other.index,
+                a.out.display(),
+                mode(other.lockstep),
+                mode(lockstep),
+                if lockstep {
+                    "add --real-time"
+                } else {
+                    "drop --real-time"
+                }
+            );
+        }
+        lines.iter().map(|e| e.index).collect()
     } else {
         Default::default()
     };
@@ -407,7 +461,22 @@ pub async fn run(
         if done.contains(&k) {
             continue;
         }
-        let setup = SimSetup::desk(&config)?.with_apple(scene::apple_centre(apple[0], apple[1]));
+        let mut setup =
+            SimSetup::desk(&config)?.with_apple(scene::apple_centre(apple[0], apple[1]));
+        let clock = lockstep.then(|| {
+            setup.agent.time = TimeMode::Lockstep;
+            setup.agent.teleop_lockstep = Some(LOCKSTEP_PATIENCE);
+            setup.start_ns = LOCKSTEP_START_NS;
+            let period = |hz: f64| (1e9 / hz).round() as u64;
+            LockstepClock {
+                start_ns: LOCKSTEP_START_NS,
+                frame_ns: period(a.hmd.hz),
+                robot_tick_ns: period(setup.agent.state_hz),
+                robot_camera_ns: period(setup.agent.camera_hz),
+                patience: LOCKSTEP_PATIENCE,
+            }
+        });
+        let t_episode = Instant::now();
         let robot = SimRobot::start(&robot_link, setup).await?;
         let expert = a.expert_for(k);
         recorder.start_episode(EpisodeInfo {
@@ -440,6 +509,7 @@ pub async fn run(
             read_back_every: None,
             timeout: Duration::from_secs_f64(a.timeout),
             window: false,
+            lockstep: clock,
         };
         let report = run_scripted(
             &operator_link,
@@ -449,8 +519,23 @@ pub async fn run(
         )
         .await;
         let check = robot.plate_check();
-        let frames_published = robot.stats().snapshot().frames_published;
+        let counters = robot.stats().snapshot();
+        let frames_published = counters.frames_published;
         robot.stop()?;
+        // A lockstep robot that stopped waiting for the operator (or dropped its messages)
+        // ran on alone: that episode is not the seed's, whatever the plate says.
+        let report = match report {
+            Ok(_) if counters.teleop_wait_timeouts + counters.teleop_far_ahead > 0 => {
+                Err(kubi_operator::session::SessionError::App(
+                    kubi_operator::app::AppError::Timeout(format!(
+                        "the lockstep robot lost the operator ({} wait timed out, {} messages \
+                         stamped far ahead): the episode did not run in step",
+                        counters.teleop_wait_timeouts, counters.teleop_far_ahead
+                    )),
+                ))
+            }
+            r => r,
+        };
         let outcome = match &report {
             Ok(r) if r.finished && check.on_plate => Outcome::Success,
             _ => Outcome::Failure,
@@ -472,6 +557,7 @@ pub async fn run(
             outcome,
             check,
             seconds: report.as_ref().map_or(0.0, |r| r.duration_s),
+            wall_seconds: t_episode.elapsed().as_secs_f64(),
             frames_published,
             session_error: report.as_ref().err().map(|e| format!("{e:#}")),
             file,
@@ -494,7 +580,9 @@ pub async fn run(
                     search_rad_s: expert.search_rad_s,
                     reaction_s: expert.reaction_s,
                 }),
+                lockstep,
                 seconds: record.seconds,
+                wall_seconds: Some(record.wall_seconds),
                 frames: frames_published,
                 file: record.file.path.display().to_string(),
                 software: crate::software_version(),

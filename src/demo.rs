@@ -312,6 +312,7 @@ pub async fn run(a: &DemoArgs) -> Result<DemoReport> {
             read_back_every: Some(a.png_every.max(1)),
             timeout: Duration::from_secs_f64(a.timeout),
             window: a.window,
+            lockstep: None,
         },
         apple,
         &mut on_frame,

@@ -751,3 +751,137 @@ async fn a_recorder_in_the_operators_session_records_that_sessions_messages() {
     let (msgs, _) = all_messages(&ep.path);
     assert_eq!(count(&msgs, Topic::Command), 20);
 }
+
+/// Every message of an episode file, wall-clock receipts left out: the envelope's `sent_ns`
+/// (when a publisher handed it to the transport) is zeroed, and MCAP's `publish_time` (when the
+/// recorder received it) is not read. Everything else stays: channel, sequence number, stamp,
+/// every field, every JPEG byte.
+fn messages_without_wall_clock(path: &Path) -> Vec<Recorded> {
+    let mut out = Vec::new();
+    let report = EpisodeReader::open(path)
+        .unwrap()
+        .messages(|mut r, _| {
+            let h = match &mut r {
+                Recorded::Frame(h, _)
+                | Recorded::State(h, _)
+                | Recorded::Command(h, _)
+                | Recorded::Gaze(h, _)
+                | Recorded::Head(h, _)
+                | Recorded::Mode(h, _)
+                | Recorded::EStop(h, _) => h,
+            };
+            h.sent_ns = 0;
+            out.push(r);
+        })
+        .unwrap();
+    assert!(
+        report.undecodable.is_empty() && report.incomplete_frames == 0,
+        "{}: {report:?}",
+        path.display()
+    );
+    // In stamp order per topic (the file holds them in arrival order, which is the network's).
+    out.sort_by_key(|r| (r.topic().index(), r.header().stamp_ns, r.header().seq));
+    out
+}
+
+/// Issue #12's property of lockstep collection: the same seed records the same episodes,
+/// message for message, whatever the machine's speed and Zenoh's delivery timing. Two
+/// collections of two short episodes (one apple out of view at the rest pose, one in view) by
+/// `kubi collect`'s own code, every file read back and compared.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lockstep_collection_records_the_same_messages_from_the_same_seed() {
+    let dir = tempfile::tempdir().unwrap();
+    let collect = |run: &str| -> kubi::collect::CollectArgs {
+        let out = dir.path().join(run).to_string_lossy().into_owned();
+        kubi::parse_args(&[
+            "--episodes",
+            "2",
+            "--robot",
+            "lockstep-collect",
+            "--positions",
+            "2,20",
+            "--seed",
+            "7",
+            "--width",
+            "128",
+            "--height",
+            "72",
+            "--hmd-width",
+            "160",
+            "--hmd-height",
+            "176",
+            // Four seconds of sim time: the search for the apple out of view and the reach.
+            "--timeout",
+            "4",
+            "--out",
+            &out,
+        ])
+        .unwrap()
+    };
+    let mut runs = Vec::new();
+    for run in ["a", "b"] {
+        let t0 = Instant::now();
+        let r = kubi::collect::run(&collect(run), &mut |_| {})
+            .await
+            .unwrap();
+        println!(
+            "run {run}: {:.1} s of wall time for {:.1} s of sim time",
+            t0.elapsed().as_secs_f64(),
+            r.episodes.iter().map(|e| e.seconds).sum::<f64>()
+        );
+        assert_eq!(r.messages_dropped, 0, "run {run}");
+        assert_eq!(r.malformed, 0, "run {run}");
+        runs.push(r);
+    }
+    let mut episodes = Vec::new();
+    for (a, b) in runs[0].episodes.iter().zip(&runs[1].episodes) {
+        assert!(a.session_error.is_none(), "{:?}", a.session_error);
+        assert!(b.session_error.is_none(), "{:?}", b.session_error);
+        // The session ran to its virtual timeout (4 s at 90 Hz) in both.
+        assert!((a.seconds - 4.0).abs() < 0.05, "{}", a.seconds);
+        assert_eq!(a.seconds, b.seconds);
+        let (ma, mb) = (
+            messages_without_wall_clock(&a.file.path),
+            messages_without_wall_clock(&b.file.path),
+        );
+        for t in [
+            Topic::Stereo,
+            Topic::State,
+            Topic::Command,
+            Topic::Gaze,
+            Topic::Head,
+        ] {
+            assert!(
+                count(&ma, t) > 20,
+                "episode {}: {} {t:?} messages",
+                a.index,
+                count(&ma, t)
+            );
+        }
+        // One mode request (sent once, at the robot's tick 0); one command per 90 Hz display
+        // frame up to the first past 4 s (the 361st, at 4.011 s), and the robot's 125 Hz
+        // states and 30 Hz frames up to its last tick before that (4.008 s), where it waits.
+        assert_eq!(count(&ma, Topic::Mode), 1);
+        assert_eq!(count(&ma, Topic::Command), 361);
+        assert_eq!(count(&ma, Topic::State), 502);
+        assert_eq!(count(&ma, Topic::Stereo), 121);
+        assert_eq!(ma.len(), mb.len(), "episode {}", a.index);
+        for (x, y) in ma.iter().zip(&mb) {
+            assert_eq!(x, y, "episode {}", a.index);
+        }
+        // The neck moved (the expert searched and fixated): the comparison is of an episode
+        // that did something.
+        let neck = |m: &[Recorded]| {
+            m.iter()
+                .filter_map(|r| match r {
+                    Recorded::State(_, s) => Some(s.neck.yaw.abs() + s.neck.pitch.abs()),
+                    _ => None,
+                })
+                .fold(0.0, f64::max)
+        };
+        assert!(neck(&ma) > 0.1, "episode {}: neck {}", a.index, neck(&ma));
+        episodes.push(ma);
+    }
+    // The two episodes of a run differ (different apples): equality above is not vacuous.
+    assert_ne!(episodes[0], episodes[1]);
+}

@@ -6,8 +6,13 @@
 //! frame was handed to the swapchain (window). An HMD's compositor and scan-out come after
 //! that and are not measured on these machines.
 //!
-//! Must not: block on the network (frames and states are taken as they are, the newest wins),
-//! talk to the robot's hardware or the agent (only the link), or own a clock of the robot's.
+//! Time: on the wall clock (a person at the HMD), or on a virtual clock in step with a lockstep
+//! robot ([`AppClock::Lockstep`]: `kubi collect`'s deterministic collection, see
+//! [`LockstepClock`]).
+//!
+//! Must not: block on the network in wall-clock time (frames and states are taken as they are,
+//! the newest wins; only the lockstep clock waits for the robot, by design), talk to the
+//! robot's hardware or the agent (only the link), or own a clock of the robot's.
 
 use std::time::{Duration, Instant};
 
@@ -80,6 +85,62 @@ pub struct AppConfig {
     pub neck_rate: f64,
     /// Largest camera image accepted (per eye).
     pub max_image: DecodeLimits,
+    /// Where the display frames' time comes from.
+    pub clock: AppClock,
+}
+
+/// Where the app's display frames get their time.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum AppClock {
+    /// The wall clock: frames paced to the display rate (a person, real time).
+    #[default]
+    Wall,
+    /// A virtual clock in step with a lockstep robot (`AgentConfig::teleop_lockstep` on the
+    /// robot): a deterministic session, as fast as both sides compute.
+    Lockstep(LockstepClock),
+}
+
+/// The virtual clock of a lockstep session, and what the app must know of the robot's to stay
+/// in step with it.
+///
+/// The rule on both sides: the robot moves into its tick at sim time `s` only once the
+/// operator's newest command-lane stamp (mode request, then one teleop command per display
+/// frame) is `≥ s`, and applies each message at the first tick at or after its stamp. Display
+/// frame `k` is at `start_ns + (k + 1)·frame_ns`. Before drawing it, the app waits for the
+/// robot to have done every tick up to its previous frame's time `c` (the state of the last
+/// tick `≤ c`) and for the camera frame of the newest exposure of those ticks. So what frame
+/// `k` shows and commands is a function of the seed alone, not of delivery timing; the
+/// operator sees the robot one display frame late at most, and its commands take effect at the
+/// robot's next tick (zero network latency).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LockstepClock {
+    /// The robot's sim clock at its tick 0 (ns); the app's mode request is stamped with it.
+    pub start_ns: u64,
+    /// Display frame period, ns.
+    pub frame_ns: u64,
+    /// The robot's control period and camera period, ns (the agent's `1e9 / state_hz` and
+    /// `1e9 / camera_hz`, rounded): which ticks expose a camera frame.
+    pub robot_tick_ns: u64,
+    pub robot_camera_ns: u64,
+    /// Longest wall-clock wait for one robot state or camera frame: a message that does not
+    /// come is an error (lost on the way, or the robot stopped), never a hang.
+    pub patience: Duration,
+}
+
+impl LockstepClock {
+    /// The sim time of the robot's last tick at or before `c`.
+    pub fn robot_reached(&self, c: u64) -> u64 {
+        let tick = self.robot_tick_ns.max(1);
+        self.start_ns + c.saturating_sub(self.start_ns) / tick * tick
+    }
+
+    /// The sim time of the newest camera exposure at or before tick time `r` (the agent
+    /// exposes frame `n` at its first tick at or after `start + n·camera period`).
+    pub fn newest_exposure(&self, r: u64) -> u64 {
+        let (tick, cam) = (self.robot_tick_ns.max(1), self.robot_camera_ns.max(1));
+        let n = r.saturating_sub(self.start_ns) / cam;
+        self.start_ns + (n * cam).div_ceil(tick) * tick
+    }
 }
 
 impl AppConfig {
@@ -92,6 +153,7 @@ impl AppConfig {
             drive_neck: true,
             neck_rate: NeckCommander::default().max_rate,
             max_image: DecodeLimits::default(),
+            clock: AppClock::Wall,
         }
     }
 }
@@ -114,6 +176,8 @@ impl std::fmt::Debug for Sources {
 pub struct StepInfo {
     /// Display frames so far, this one included.
     pub index: u64,
+    /// The frame's time, ns (the wall clock, or the lockstep clock's virtual time).
+    pub t_ns: u64,
     /// Envelope seq of the camera frame on display, if any.
     pub frame_seq: Option<u64>,
     /// This display frame is the first to show that camera frame.
@@ -192,6 +256,11 @@ pub struct OperatorApp {
     pending_stamp: Option<u64>,
     last_head: Option<HeadSample>,
     last_step: Option<Instant>,
+    /// The newest stamp this app put on the command lane (mode request, teleop command).
+    sent_ns: Option<u64>,
+    /// The newest robot state's stamp and camera frame's capture stamp received.
+    state_ns: Option<u64>,
+    frame_ns: Option<u64>,
     tally: Tally,
 }
 
@@ -207,6 +276,26 @@ impl OperatorApp {
     /// Subscribe to the robot's frames and state and open the command publishers.
     pub async fn connect(link: &Link, cfg: AppConfig, sources: Sources) -> Result<Self, AppError> {
         let keys = RobotKeys::new(&cfg.robot)?;
+        if let AppClock::Lockstep(l) = cfg.clock {
+            // The lockstep mode request is sent once: wait until the robot's subscriptions have
+            // reached this session. Its liveliness token is declared after them, so seeing the
+            // token means they are known (a publisher's matching status alone would be
+            // satisfied by a recorder on the same keys).
+            let until = Instant::now() + l.patience;
+            while link
+                .alive(&keys.alive(), Duration::from_millis(200))
+                .await?
+                .is_empty()
+            {
+                if Instant::now() > until {
+                    return Err(AppError::Timeout(format!(
+                        "lockstep: no robot {:?} alive within {:?}",
+                        cfg.robot, l.patience
+                    )));
+                }
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        }
         Ok(OperatorApp {
             frames: link
                 .subscribe::<StereoFrame>(&keys.stereo(), Delivery::Latest)
@@ -229,12 +318,21 @@ impl OperatorApp {
             pending_stamp: None,
             last_head: None,
             last_step: None,
+            sent_ns: None,
+            state_ns: None,
+            frame_ns: None,
             tally: Tally::default(),
         })
     }
 
     pub fn config(&self) -> &AppConfig {
         &self.cfg
+    }
+
+    /// The newest stamp this app put on the command lane (on the lockstep clock: the session's
+    /// virtual time so far).
+    pub fn clock_ns(&self) -> Option<u64> {
+        self.sent_ns
     }
 
     /// Swap the input devices (e.g. once the robot's starting joints are known).
@@ -272,16 +370,40 @@ impl OperatorApp {
         self.states.stats().received()
     }
 
-    /// Ask the robot for teleop mode until its state says so (blocking), returning that state.
-    pub fn enter_teleop(&self, timeout: Duration) -> Result<RobotState, AppError> {
+    /// Ask the robot for teleop mode until its state says so (blocking, for up to `timeout`
+    /// of wall time; on the lockstep clock, its `patience`), returning that state.
+    pub fn enter_teleop(&mut self, timeout: Duration) -> Result<RobotState, AppError> {
         let start = Instant::now();
+        if let AppClock::Lockstep(l) = self.cfg.clock {
+            // One request, stamped with the robot's tick 0, where the robot waits for it (the
+            // command lane is reliable, and `connect` waited for the robot's subscriptions). On
+            // the wall clock the request is repeated; here a repeat would be applied, and
+            // recorded, at a later tick, and two runs would differ.
+            self.mode
+                .put_stamped_blocking(&ModeRequest { mode: Mode::Teleop }, l.start_ns)?;
+            self.sent_ns = Some(l.start_ns);
+            while start.elapsed() <= l.patience {
+                if let Some(s) = self.states.recv_timeout(Duration::from_millis(200)) {
+                    self.state_ns = self.state_ns.max(Some(s.header.stamp_ns));
+                    if s.msg.mode == Mode::Teleop {
+                        return Ok(s.msg);
+                    }
+                }
+            }
+            return Err(AppError::Timeout(
+                "the lockstep robot never entered teleop (is it running with \
+                 teleop_lockstep, on this start time?)"
+                    .into(),
+            ));
+        }
         loop {
             self.mode
                 .put_stamped_blocking(&ModeRequest { mode: Mode::Teleop }, now_ns())?;
-            if let Some(s) = self.states.recv_timeout(Duration::from_millis(200))
-                && s.msg.mode == Mode::Teleop
-            {
-                return Ok(s.msg);
+            if let Some(s) = self.states.recv_timeout(Duration::from_millis(200)) {
+                self.state_ns = self.state_ns.max(Some(s.header.stamp_ns));
+                if s.msg.mode == Mode::Teleop {
+                    return Ok(s.msg);
+                }
             }
             if start.elapsed() > timeout {
                 return Err(AppError::Timeout("the robot never entered teleop".into()));
@@ -296,9 +418,61 @@ impl OperatorApp {
 
     /// Take the newest camera frame, decode and upload it. Bad JPEGs are counted and dropped.
     fn take_frame(&mut self, renderer: &mut HmdRenderer) {
-        let Some(f) = self.frames.try_recv() else {
-            return;
-        };
+        if let Some(f) = self.frames.try_recv() {
+            self.show_frame(f, renderer);
+        }
+    }
+
+    /// Lockstep clock: wait until the robot has done every tick up to `c` (this app's last
+    /// command-lane stamp) and the newest camera frame exposed by then is shown.
+    fn wait_for_robot(
+        &mut self,
+        l: &LockstepClock,
+        c: u64,
+        renderer: &mut HmdRenderer,
+    ) -> Result<(), AppError> {
+        let reached = l.robot_reached(c);
+        let exposed = l.newest_exposure(reached);
+        // Stamps come from the sim's float clock, rounded to ns: half a tick of slack.
+        let slack = l.robot_tick_ns / 2;
+        let deadline = Instant::now() + l.patience;
+        let left = || deadline.saturating_duration_since(Instant::now());
+        while self.state_ns.is_none_or(|t| t + slack < reached) {
+            if left().is_zero() {
+                return Err(AppError::Timeout(format!(
+                    "lockstep: no robot state for sim time {reached} ns within {:?} (lost on \
+                     the way, or the robot stopped)",
+                    l.patience
+                )));
+            }
+            if let Some(s) = self
+                .states
+                .recv_timeout(left().min(Duration::from_millis(100)))
+            {
+                self.state_ns = self.state_ns.max(Some(s.header.stamp_ns));
+            }
+        }
+        while self.frame_ns.is_none_or(|t| t + slack < exposed) {
+            if left().is_zero() {
+                return Err(AppError::Timeout(format!(
+                    "lockstep: no camera frame exposed at sim time {exposed} ns within {:?} \
+                     (lost on the way, or the camera failed)",
+                    l.patience
+                )));
+            }
+            if let Some(f) = self
+                .frames
+                .recv_timeout(left().min(Duration::from_millis(100)))
+            {
+                self.show_frame(f, renderer);
+            }
+        }
+        Ok(())
+    }
+
+    /// Decode and upload a received camera frame. Bad JPEGs are counted and dropped.
+    fn show_frame(&mut self, f: kubi_link::Received<StereoFrame>, renderer: &mut HmdRenderer) {
+        self.frame_ns = self.frame_ns.max(Some(f.header.stamp_ns));
         let limits = self.cfg.max_image;
         let decoded = JpegCodec::decode_rgb(&f.msg.left_jpeg, limits)
             .and_then(|l| Ok((l, JpegCodec::decode_rgb(&f.msg.right_jpeg, limits)?)));
@@ -348,10 +522,26 @@ impl OperatorApp {
                 .periods_ms
                 .push((t_step - last).as_secs_f64() * 1e3);
         }
+        let lockstep = match self.cfg.clock {
+            AppClock::Lockstep(l) => Some(l),
+            AppClock::Wall => None,
+        };
+        // The frame's time. On the lockstep clock every source reads it and every message is
+        // stamped with it; on the wall clock each reads the clock when it is called, as a
+        // device samples.
+        let now = match lockstep {
+            Some(l) => {
+                let c = self.sent_ns.unwrap_or(l.start_ns);
+                self.wait_for_robot(&l, c, target.renderer())?;
+                c + l.frame_ns
+            }
+            None => now_ns(),
+        };
         self.take_frame(target.renderer());
         let new_frame = self.pending_stamp.is_some();
 
-        let head = match self.sources.head.head(now_ns()) {
+        let at = |t: u64| if lockstep.is_some() { t } else { now_ns() };
+        let head = match self.sources.head.head(at(now)) {
             Ok(h) => Some(h),
             Err(_) => {
                 self.tally.tracker_errors += 1;
@@ -391,11 +581,14 @@ impl OperatorApp {
         self.tally.display_frames += 1;
         if let Some(stamp) = self.pending_stamp.take() {
             self.tally.frames_shown += 1;
-            self.tally
-                .camera_to_photon_ms
-                .push(photon.saturating_sub(stamp) as f64 / 1e6);
+            // Photon latencies are wall-clock figures: not measured on a virtual clock.
+            if lockstep.is_none() {
+                self.tally
+                    .camera_to_photon_ms
+                    .push(photon.saturating_sub(stamp) as f64 / 1e6);
+            }
         }
-        if let Some(h) = head {
+        if let (Some(h), None) = (head, lockstep) {
             self.tally
                 .head_to_photon_ms
                 .push(photon.saturating_sub(h.stamp_ns) as f64 / 1e6);
@@ -404,7 +597,7 @@ impl OperatorApp {
         // Tracking and commands go out after the frame: the gaze refers to what was just shown.
         if let Some(h) = head {
             if let Some(v) = &view {
-                match self.sources.eyes.eyes(now_ns(), &h, Some(v)) {
+                match self.sources.eyes.eyes(at(now), &h, Some(v)) {
                     Ok(eyes) => {
                         let g = gaze_sample(&h, &eyes, v, &self.cfg.rig);
                         self.gaze.put_stamped_blocking(&g, eyes.stamp_ns)?;
@@ -420,7 +613,7 @@ impl OperatorApp {
             (true, Some(h)) => Some(self.neck.command(&h)),
             _ => None,
         };
-        let command = match self.sources.leader.read(now_ns()) {
+        let command = match self.sources.leader.read(at(now)) {
             Ok(arm) => TeleopCommand {
                 arm_joints: Some(arm.joints),
                 gripper: Some(arm.gripper),
@@ -436,13 +629,18 @@ impl OperatorApp {
                 }
             }
         };
-        if command != TeleopCommand::default() {
-            self.cmd.put_stamped_blocking(&command, now_ns())?;
+        // On the lockstep clock every frame sends one, empty or not: it is the beat the robot
+        // waits for, and it goes last.
+        if command != TeleopCommand::default() || lockstep.is_some() {
+            let stamp = at(now);
+            self.cmd.put_stamped_blocking(&command, stamp)?;
+            self.sent_ns = Some(stamp);
             self.tally.commands += 1;
         }
         Ok((
             StepInfo {
                 index: self.tally.display_frames,
+                t_ns: now,
                 frame_seq: self.displayed.map(|d| d.0),
                 new_frame,
                 render_ms,
@@ -453,7 +651,8 @@ impl OperatorApp {
     }
 
     /// Run display frames at `hz` until `done` says stop (checked after every frame) or
-    /// `timeout` passes; `on_frame` sees every frame and, every `read_back_every` frames, its
+    /// `timeout` passes (on the lockstep clock: of virtual time, and frames follow each other
+    /// without sleeping); `on_frame` sees every frame and, every `read_back_every` frames, its
     /// pixels. Blocking: run it on its own thread.
     pub fn run(
         &mut self,
@@ -472,7 +671,20 @@ impl OperatorApp {
                 .is_some_and(|n| n > 0 && self.tally.display_frames.is_multiple_of(n));
             let (info, pixels) = self.step(target, want_pixels)?;
             on_frame(&info, pixels.as_ref());
-            if done(&info) {
+            let finished = done(&info);
+            if let AppClock::Lockstep(l) = self.cfg.clock {
+                // Virtual time: the timeout counts the session's time, and nothing sleeps.
+                let over = info.t_ns.saturating_sub(l.start_ns) as u128 > timeout.as_nanos();
+                if finished || over {
+                    // The last frame's beat lets the robot run on to its time: wait until it
+                    // has, so that it stands still (and the ground truth read after this is
+                    // the same in every run).
+                    self.wait_for_robot(&l, info.t_ns, target.renderer())?;
+                    return Ok(finished);
+                }
+                continue;
+            }
+            if finished {
                 return Ok(true);
             }
             if start.elapsed() > timeout {
@@ -511,6 +723,42 @@ impl OperatorApp {
             heads: t.heads,
             tracker_errors: t.tracker_errors,
             leader_errors: t.leader_errors,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The clock's arithmetic against the agent's own schedule: its loop exposes a camera frame
+    /// at each tick where `now >= next_frame`, `next_frame` stepping by the camera period from
+    /// tick 0 (`robot_side/src/agent.rs`).
+    #[test]
+    fn the_lockstep_clock_knows_which_tick_and_exposure_the_robot_has_reached() {
+        let l = LockstepClock {
+            start_ns: 1_767_225_600_000_000_000,
+            frame_ns: 11_111_111,
+            robot_tick_ns: 8_000_000,
+            robot_camera_ns: 33_333_333,
+            patience: Duration::from_secs(1),
+        };
+        let mut exposures = Vec::new();
+        let mut next_frame = l.start_ns;
+        for step in 0..2000u64 {
+            let now = l.start_ns + step * l.robot_tick_ns;
+            if now >= next_frame {
+                exposures.push(now);
+                next_frame += l.robot_camera_ns;
+            }
+        }
+        for k in 0..1200u64 {
+            let c = l.start_ns + k * l.frame_ns;
+            let r = l.robot_reached(c);
+            assert!(r <= c && c - r < l.robot_tick_ns, "frame {k}");
+            assert_eq!((r - l.start_ns) % l.robot_tick_ns, 0);
+            let newest = exposures.iter().copied().filter(|&e| e <= r).max();
+            assert_eq!(Some(l.newest_exposure(r)), newest, "frame {k}");
         }
     }
 }

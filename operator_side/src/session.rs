@@ -12,7 +12,9 @@ use kubi_link::Link;
 use kubi_robot_model::RobotModel;
 use nalgebra::Vector3;
 
-use crate::app::{AppConfig, AppError, AppReport, OperatorApp, Sources, StepInfo};
+use crate::app::{
+    AppClock, AppConfig, AppError, AppReport, LockstepClock, OperatorApp, Sources, StepInfo,
+};
 use crate::expert::{Expert, ExpertConfig, ExpertError, NeckMode, Phase, ScriptedOperator};
 use crate::projection::{EyeDisplay, ViewMode};
 use crate::render::{Gpu, HeadlessHmd, HmdFrame};
@@ -31,6 +33,8 @@ pub enum SessionError {
     Window(#[from] crate::window::WindowError),
     #[error("this build has no window support (build with the `window` feature)")]
     NoWindow,
+    #[error("a lockstep session renders offscreen: a window shows real time")]
+    LockstepWindow,
 }
 
 /// What to run.
@@ -53,13 +57,20 @@ pub struct SessionConfig {
     /// Show the HMD view live in a desktop window instead of rendering offscreen (feature
     /// `window`; must run on the main thread).
     pub window: bool,
+    /// Run on this virtual clock, in step with a lockstep robot, instead of the wall clock
+    /// (`display_hz` is then unused: the clock has its own frame period; `timeout` counts
+    /// virtual time). Not with `window`.
+    pub lockstep: Option<LockstepClock>,
 }
 
 /// What a session measured.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SessionReport {
     pub finished: bool,
+    /// The session's length: wall-clock, or on the lockstep clock its virtual time.
     pub duration_s: f64,
+    /// Wall-clock time it took.
+    pub wall_s: f64,
     pub states: u64,
     pub gpu: String,
     pub app: AppReport,
@@ -80,6 +91,12 @@ pub async fn run_scripted(
     if session.window && !cfg!(feature = "window") {
         return Err(SessionError::NoWindow);
     }
+    if session.window && session.lockstep.is_some() {
+        return Err(SessionError::LockstepWindow);
+    }
+    if let Some(l) = session.lockstep {
+        cfg.clock = AppClock::Lockstep(l);
+    }
 
     // The expert starts from the robot's joints: connect with placeholder sources first, read
     // the state, then hand the app the expert.
@@ -99,6 +116,16 @@ pub async fn run_scripted(
         },
     )
     .await?;
+    let displays = [session.display, session.display];
+    // The offscreen HMD is made before the robot is asked for teleop: on the lockstep clock the
+    // robot waits from then on for the first display frame.
+    let mut headless = if session.window {
+        None
+    } else {
+        let gpu = std::sync::Arc::new(tokio::task::block_in_place(Gpu::headless)?);
+        let name = gpu.describe();
+        Some((HeadlessHmd::new(gpu, displays), name))
+    };
     let start = Instant::now();
     let state = tokio::task::block_in_place(|| app.enter_teleop(session.timeout))?;
     let expert = Expert::new(session.expert, &session.model, state.joints);
@@ -110,20 +137,24 @@ pub async fn run_scripted(
     });
 
     let t0 = Instant::now();
-    let mut done_at: Option<Instant> = None;
-    let remaining = session.timeout.saturating_sub(start.elapsed());
-    let mut done = |_: &StepInfo| {
+    let mut done_at: Option<u64> = None;
+    let remaining = match session.lockstep {
+        // Virtual time: the whole budget is the session's.
+        Some(_) => session.timeout,
+        None => session.timeout.saturating_sub(start.elapsed()),
+    };
+    const SETTLE_NS: u64 = 800_000_000;
+    let mut done = |info: &StepInfo| {
         if op.error().is_some() {
             return true;
         }
         if op.phase() == Phase::Done {
-            // Let the arm settle on the last target.
-            let at = *done_at.get_or_insert_with(Instant::now);
-            return at.elapsed() > Duration::from_millis(800);
+            // Let the arm settle on the last target (on the frames' clock).
+            let at = *done_at.get_or_insert(info.t_ns);
+            return info.t_ns.saturating_sub(at) > SETTLE_NS;
         }
         false
     };
-    let displays = [session.display, session.display];
     let (finished, gpu_name) = tokio::task::block_in_place(|| -> Result<_, SessionError> {
         #[cfg(feature = "window")]
         if session.window {
@@ -139,11 +170,12 @@ pub async fn run_scripted(
             })?;
             return Ok((finished, "window".to_owned()));
         }
-        let gpu = std::sync::Arc::new(Gpu::headless()?);
-        let name = gpu.describe();
-        let mut hmd = HeadlessHmd::new(gpu, displays);
+        let Some((hmd, name)) = headless.as_mut() else {
+            return Err(SessionError::NoWindow);
+        };
+        let name = name.clone();
         let finished = app.run(
-            &mut hmd,
+            hmd,
             session.display_hz,
             remaining,
             session.read_back_every,
@@ -155,9 +187,14 @@ pub async fn run_scripted(
     if let Some(e) = op.error() {
         return Err(e.into());
     }
+    let wall_s = t0.elapsed().as_secs_f64();
     Ok(SessionReport {
         finished: finished && op.phase() == Phase::Done,
-        duration_s: t0.elapsed().as_secs_f64(),
+        duration_s: match (session.lockstep, app.clock_ns()) {
+            (Some(l), Some(t)) => t.saturating_sub(l.start_ns) as f64 * 1e-9,
+            _ => wall_s,
+        },
+        wall_s,
         states: app.states_received(),
         gpu: gpu_name,
         app: app.report(),

@@ -103,6 +103,17 @@ pub struct AgentConfig {
     /// Paced time: the part of each control period spun rather than slept
     /// ([`crate::pacing::Pacer`]); 0: sleep the whole wait.
     pub control_spin: Duration,
+    /// Lockstep time only (`start` refuses it in paced time): run in step with an operator on
+    /// the same virtual clock (lockstep collection, `kubi collect`): before the loop moves into the tick at sim time `s`, it
+    /// waits until an operator message on the command lane (a [`TeleopCommand`] or a
+    /// [`ModeRequest`]) stamped `≥ s` has arrived, and it applies each such message at the first
+    /// tick at or after its stamp. The value is the longest wall-clock wait: an operator that
+    /// sends nothing for that long is taken for gone, the loop stops waiting for the rest of
+    /// the run and the safety layer's watchdog holds the robot (never a hang). A message
+    /// stamped more than a second ahead of the sim clock is dropped and counted. `None`:
+    /// commands are applied as they arrive (every other use). See
+    /// `docs/design/lockstep-collection.md`.
+    pub teleop_lockstep: Option<Duration>,
 }
 
 /// Which policy server the agent asks in policy mode, and how.
@@ -158,6 +169,7 @@ impl Default for AgentConfig {
             policy: None,
             realtime_priority: None,
             control_spin: Duration::ZERO,
+            teleop_lockstep: None,
         }
     }
 }
@@ -226,6 +238,11 @@ pub struct AgentStats {
     pub policy_neck_endpoint: AtomicU64,
     /// Replies not filed: duplicates, unsolicited (never asked or given up), and wholly past.
     pub policy_replies_dropped: AtomicU64,
+    /// Lockstep teleoperation ([`AgentConfig::teleop_lockstep`]): waits for the operator that
+    /// timed out (at most one: the loop then stops waiting), and operator messages dropped
+    /// for a stamp more than a second ahead of the sim clock (an operator on another clock).
+    pub teleop_wait_timeouts: AtomicU64,
+    pub teleop_far_ahead: AtomicU64,
     /// Why the last failed policy query failed (for operators' logs).
     pub policy_last_error: std::sync::Mutex<String>,
     /// Policy mode's target steps and setpoint jerk (issue #13), stored when the control loop
@@ -256,6 +273,8 @@ pub struct AgentCounters {
     pub policy_gaps: u64,
     pub policy_neck_endpoint: u64,
     pub policy_replies_dropped: u64,
+    pub teleop_wait_timeouts: u64,
+    pub teleop_far_ahead: u64,
 }
 
 impl AgentStats {
@@ -280,6 +299,8 @@ impl AgentStats {
             policy_gaps: get(&self.policy_gaps),
             policy_neck_endpoint: get(&self.policy_neck_endpoint),
             policy_replies_dropped: get(&self.policy_replies_dropped),
+            teleop_wait_timeouts: get(&self.teleop_wait_timeouts),
+            teleop_far_ahead: get(&self.teleop_far_ahead),
         }
     }
 
@@ -372,6 +393,28 @@ struct Inputs {
     mode: Subscriber<ModeRequest>,
 }
 
+/// Lockstep teleoperation's state ([`AgentConfig::teleop_lockstep`]): the operator's clock
+/// (the newest stamp on the command lane) and the messages not yet due.
+#[derive(Debug, Default)]
+struct TeleopLockstep {
+    operator_ns: Option<u64>,
+    /// Received, stamped after the tick they arrived at: applied at their time, in order.
+    modes: std::collections::VecDeque<(u64, ModeRequest)>,
+    commands: std::collections::VecDeque<(u64, TeleopCommand)>,
+    /// The operator was taken for gone (a wait timed out): no more waiting.
+    gone: bool,
+}
+
+/// The messages of `q` stamped at or before `now`, taken off it in order.
+fn due<M>(q: &mut std::collections::VecDeque<(u64, M)>, now: u64) -> Vec<M> {
+    let n = q.iter().take_while(|(t, _)| *t <= now).count();
+    q.drain(..n).map(|(_, m)| m).collect()
+}
+
+/// How far ahead of the sim clock a lockstep operator's stamp may be before it is reported as
+/// an operator on another clock.
+const TELEOP_FAR_AHEAD_NS: u64 = 1_000_000_000;
+
 /// Start the agent on `link` with `hw`.
 pub async fn start(cfg: AgentConfig, link: &Link, hw: Hardware) -> Result<AgentHandle, AgentError> {
     let keys = RobotKeys::new(&cfg.robot)?;
@@ -380,6 +423,13 @@ pub async fn start(cfg: AgentConfig, link: &Link, hw: Hardware) -> Result<AgentH
             "rates must satisfy 0 < camera_hz ({}) <= state_hz ({})",
             cfg.camera_hz, cfg.state_hz
         )));
+    }
+    if cfg.teleop_lockstep.is_some() && cfg.time != TimeMode::Lockstep {
+        return Err(AgentError::Config(
+            "teleop_lockstep needs lockstep time: in paced time commands are applied as they \
+             arrive"
+                .to_owned(),
+        ));
     }
     let codec = JpegCodec::new(cfg.jpeg_quality).map_err(AgentError::Jpeg)?;
     let inputs = Inputs {
@@ -504,6 +554,7 @@ pub async fn start(cfg: AgentConfig, link: &Link, hw: Hardware) -> Result<AgentH
                 smooth: SmoothnessMeter::new(),
                 filed_since_step: false,
                 hw_faulted: false,
+                lockstep_teleop: TeleopLockstep::default(),
             };
             let r = ctl.run();
             if let Ok(mut s) = ctl.stats.smoothness.lock() {
@@ -556,6 +607,8 @@ struct Control {
     filed_since_step: bool,
     /// A hardware read or write failed since the last reset: the next reset recovers it.
     hw_faulted: bool,
+    /// Lockstep teleoperation ([`AgentConfig::teleop_lockstep`]).
+    lockstep_teleop: TeleopLockstep,
 }
 
 impl Control {
@@ -582,6 +635,7 @@ impl Control {
             safety.set_mode(Mode::Policy, t0);
         }
         let pacer = crate::pacing::Pacer::new(Duration::from_nanos(dt_ns), self.cfg.control_spin);
+        self.wait_for_operator(t0);
         while !self.stop.load(Ordering::Relaxed) {
             if self.cfg.max_ticks.is_some_and(|m| step >= m) {
                 break;
@@ -662,6 +716,11 @@ impl Control {
             }
             step += 1;
             self.stats.ticks.fetch_add(1, Ordering::Relaxed);
+            // Lockstep teleoperation: the world stays as this tick left it (what the operator
+            // is shown) until the operator's commands for the next tick are in.
+            if self.cfg.max_ticks.is_none_or(|m| step < m) {
+                self.wait_for_operator(now + dt_ns);
+            }
             self.clock.advance(dt_ns)?;
             if self.cfg.time == TimeMode::Paced && pacer.wait(step).overrun {
                 // The period held against the wall clock (the sim clock only steps physics).
@@ -851,6 +910,102 @@ impl Control {
         }
     }
 
+    /// Lockstep teleoperation: move what has arrived on the command lane into the queues of
+    /// messages not yet due, advancing the operator's clock. `now` is the sim time of the tick
+    /// about to run.
+    fn take_operator_messages(&mut self, now: u64) {
+        for m in self.inputs.mode.drain() {
+            if self.operator_stamp(m.header.stamp_ns, now) {
+                self.lockstep_teleop
+                    .modes
+                    .push_back((m.header.stamp_ns, m.msg));
+            }
+        }
+        for c in self.inputs.teleop.drain() {
+            self.file_operator_command(c, now);
+        }
+    }
+
+    fn file_operator_command(&mut self, c: kubi_link::Received<TeleopCommand>, now: u64) {
+        if self.operator_stamp(c.header.stamp_ns, now) {
+            self.lockstep_teleop
+                .commands
+                .push_back((c.header.stamp_ns, c.msg));
+        }
+    }
+
+    /// Whether a lockstep operator's message stamped `stamp` is taken (and its stamp advances
+    /// the operator's clock). One stamped more than [`TELEOP_FAR_AHEAD_NS`] after the tick at
+    /// `now` comes from an operator on another clock: it is dropped and counted, and so it
+    /// neither drives the robot nor lets the loop run on (the wait then times out and the
+    /// watchdog holds).
+    fn operator_stamp(&mut self, stamp: u64, now: u64) -> bool {
+        if stamp > now.saturating_add(TELEOP_FAR_AHEAD_NS) {
+            let n = self.stats.teleop_far_ahead.fetch_add(1, Ordering::Relaxed);
+            if n == 0 {
+                tracing::warn!(
+                    ahead_s = (stamp - now) as f64 * 1e-9,
+                    "lockstep teleoperation: an operator message stamped far ahead of the sim \
+                     clock (an operator on another clock?) is dropped: the robot holds"
+                );
+            }
+            return false;
+        }
+        let l = &mut self.lockstep_teleop;
+        l.operator_ns = l.operator_ns.max(Some(stamp));
+        true
+    }
+
+    /// Whether lockstep teleoperation is on ([`AgentConfig::teleop_lockstep`], which `start`
+    /// accepts in lockstep time only).
+    fn lockstep_teleop_on(&self) -> bool {
+        self.cfg.teleop_lockstep.is_some() && self.cfg.time == TimeMode::Lockstep
+    }
+
+    /// Lockstep teleoperation ([`AgentConfig::teleop_lockstep`]): block until the operator's
+    /// clock has reached `t` (a command-lane message stamped `≥ t`), the loop is stopped, or the
+    /// operator is taken for gone. Does nothing in every other mode.
+    fn wait_for_operator(&mut self, t: u64) {
+        let Some(patience) = self.cfg.teleop_lockstep else {
+            return;
+        };
+        if !self.lockstep_teleop_on() || self.lockstep_teleop.gone {
+            return;
+        }
+        let deadline = std::time::Instant::now() + patience;
+        loop {
+            self.take_operator_messages(t);
+            if self.lockstep_teleop.operator_ns.is_some_and(|op| op >= t) {
+                return;
+            }
+            if self.stop.load(Ordering::Relaxed) {
+                return;
+            }
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                self.stats
+                    .teleop_wait_timeouts
+                    .fetch_add(1, Ordering::Relaxed);
+                self.lockstep_teleop.gone = true;
+                tracing::warn!(
+                    waited_s = patience.as_secs_f64(),
+                    "lockstep teleoperation: no operator message for the next tick: the \
+                     operator is taken for gone, the loop runs on and the watchdog holds"
+                );
+                return;
+            }
+            // The operator's beat is its teleop command; a mode request (the first message)
+            // is picked up within 20 ms.
+            if let Some(c) = self
+                .inputs
+                .teleop
+                .recv_timeout(left.min(Duration::from_millis(20)))
+            {
+                self.file_operator_command(c, t);
+            }
+        }
+    }
+
     fn apply_inputs(&mut self, safety: &mut Safety, now: u64) {
         for e in self.inputs.estop.drain() {
             tracing::warn!(issuer = %e.msg.issuer, reason = %e.msg.reason, action = ?e.msg.action, "e-stop");
@@ -859,16 +1014,36 @@ impl Control {
                 self.recover(safety);
             }
         }
-        for m in self.inputs.mode.drain() {
-            if !safety.set_mode(m.msg.mode, now) {
-                tracing::warn!(mode = ?m.msg.mode, "mode change refused: e-stop latched");
+        let (modes, commands) = if self.lockstep_teleop_on() {
+            self.take_operator_messages(now);
+            let l = &mut self.lockstep_teleop;
+            (due(&mut l.modes, now), due(&mut l.commands, now))
+        } else {
+            (
+                self.inputs
+                    .mode
+                    .drain()
+                    .into_iter()
+                    .map(|m| m.msg)
+                    .collect(),
+                self.inputs
+                    .teleop
+                    .drain()
+                    .into_iter()
+                    .map(|c| c.msg)
+                    .collect(),
+            )
+        };
+        for m in modes {
+            if !safety.set_mode(m.mode, now) {
+                tracing::warn!(mode = ?m.mode, "mode change refused: e-stop latched");
             }
         }
-        for c in self.inputs.teleop.drain() {
+        for c in commands {
             let cmd = Command {
-                arm_joints: c.msg.arm_joints,
-                gripper: c.msg.gripper,
-                neck: c.msg.neck,
+                arm_joints: c.arm_joints,
+                gripper: c.gripper,
+                neck: c.neck,
             };
             safety.command(kubi_protocol::messages::Mode::Teleop, &cmd, now);
         }

@@ -692,6 +692,7 @@ impl RobotConfig {
             policy: None,
             realtime_priority: self.realtime_priority,
             control_spin: std::time::Duration::from_micros(u64::from(self.control_spin_us)),
+            teleop_lockstep: None,
         }
     }
 

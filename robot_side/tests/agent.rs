@@ -392,3 +392,113 @@ async fn watchdog_estop_and_bad_commands_keep_the_robot_still() {
     }
     rig.robot.stop().unwrap();
 }
+
+/// Lockstep teleoperation (`AgentConfig::teleop_lockstep`, what `kubi collect` runs): the loop
+/// moves into the tick at sim time `s` only once an operator message stamped `≥ s` is in,
+/// applies a command at the first tick at or after its stamp, and an operator gone quiet ends
+/// the waiting (one timeout, then the watchdog holds) rather than hanging the robot.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lockstep_robot_waits_for_the_operators_clock_and_applies_commands_at_their_stamps() {
+    const START: u64 = 1_000_000_000;
+    const TICK: u64 = 8_000_000;
+    let cfg = AgentConfig {
+        robot: "lockstep-teleop".into(),
+        time: TimeMode::Lockstep,
+        teleop_lockstep: Some(Duration::from_secs(1)),
+        ..AgentConfig::default()
+    };
+    let rig = rig(
+        cfg,
+        SimCameraConfig {
+            width: 96,
+            height: 64,
+        },
+    )
+    .await;
+    let states = rig
+        .client
+        .subscribe::<RobotState>(&rig.keys.state(), Delivery::Fifo(8192))
+        .await
+        .unwrap();
+    let mode = rig
+        .client
+        .publisher::<ModeRequest>(&rig.keys.mode())
+        .await
+        .unwrap();
+    let cmd = rig
+        .client
+        .publisher::<TeleopCommand>(&rig.keys.command())
+        .await
+        .unwrap();
+    assert!(mode.wait_matched(WAIT).await.unwrap());
+    assert!(cmd.wait_matched(WAIT).await.unwrap());
+    let quiet = |what: &str| {
+        let got = states.drain();
+        assert!(got.is_empty(), "{what}: {} states", got.len());
+    };
+    // Nothing from the operator: the robot waits before its tick 0.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    quiet("before the operator's first message");
+
+    // The mode request at tick 0's time: tick 0 runs, in teleop, and the loop waits again.
+    mode.put_stamped(&ModeRequest { mode: Mode::Teleop }, START)
+        .await
+        .unwrap();
+    let s0 = next(&states).await;
+    assert_eq!((s0.msg.step, s0.header.stamp_ns), (0, START));
+    assert_eq!(s0.msg.mode, Mode::Teleop);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    quiet("after tick 0");
+
+    // A neck command stamped between ticks 2 and 3: ticks 1 and 2 run, not 3.
+    let turn = TeleopCommand {
+        neck: Some(NeckPose::new(0.3, s0.msg.neck.pitch)),
+        ..TeleopCommand::default()
+    };
+    cmd.put_stamped(&turn, START + 2 * TICK + TICK / 2)
+        .await
+        .unwrap();
+    let s1 = next(&states).await;
+    let s2 = next(&states).await;
+    assert_eq!((s1.msg.step, s2.msg.step), (1, 2));
+    assert_eq!(s2.header.stamp_ns, START + 2 * TICK);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    quiet("after tick 2");
+
+    // The operator's next beat (an empty command) at tick 5's time: ticks 3–5 run. The turn is
+    // applied at tick 3, so the neck, unmoved through the physics step after tick 2, has moved
+    // by the state of tick 4.
+    cmd.put_stamped(&TeleopCommand::default(), START + 5 * TICK)
+        .await
+        .unwrap();
+    let mut s = Vec::new();
+    for _ in 0..3 {
+        s.push(next(&states).await);
+    }
+    assert_eq!(s.iter().map(|r| r.msg.step).collect::<Vec<_>>(), [3, 4, 5]);
+    for r in [&s1, &s2, &s[0]] {
+        assert_eq!(r.msg.neck.yaw, s0.msg.neck.yaw, "step {}", r.msg.step);
+    }
+    assert!(
+        s[1].msg.neck.yaw > s0.msg.neck.yaw,
+        "tick 4: yaw {} (rest {})",
+        s[1].msg.neck.yaw,
+        s0.msg.neck.yaw
+    );
+    assert_eq!(rig.robot.stats().snapshot().teleop_wait_timeouts, 0);
+
+    // The operator goes quiet: after one wait of a second the loop runs on alone, and the
+    // watchdog holds the robot.
+    let t0 = Instant::now();
+    let held = loop {
+        let r = next(&states).await;
+        if r.msg.faults & faults::WATCHDOG_HOLD != 0 {
+            break r;
+        }
+        assert!(t0.elapsed() < WAIT, "no watchdog hold");
+    };
+    assert!(t0.elapsed() >= Duration::from_millis(900));
+    assert!(held.msg.step > 5);
+    assert_eq!(rig.robot.stats().snapshot().teleop_wait_timeouts, 1);
+    rig.robot.stop().unwrap();
+}

@@ -7,9 +7,14 @@ pub async fn run(a: CollectArgs) -> Result<()> {
     kubi::collect::plan(&a)?;
     println!(
         "kubi collect: {} episodes of {TASK} on the simulated robot, scripted expert through the \
-         operator app, neck {}, camera {}×{} per eye, into {}",
+         operator app, neck {}, {}, camera {}×{} per eye, into {}",
         a.episodes,
         if a.no_neck { "fixed" } else { "active" },
+        if a.real_time {
+            "real time (the wall clock)"
+        } else {
+            "lockstep (the sim's clock, deterministic)"
+        },
         a.width,
         a.height,
         a.out.display()
@@ -20,7 +25,7 @@ pub async fn run(a: CollectArgs) -> Result<()> {
         }
         println!(
             "episode {}: grid {:2} apple ({:.3}, {:.3}) → {} ({:.3} m from the plate's centre), \
-             {:.1} s, {} frames, {} messages, {:.1} MB → {}",
+             {:.1} s ({:.1} s of wall time), {} frames, {} messages, {:.1} MB → {}",
             e.index,
             e.grid,
             e.apple[0],
@@ -28,6 +33,7 @@ pub async fn run(a: CollectArgs) -> Result<()> {
             e.outcome.name(),
             e.check.offset_m,
             e.seconds,
+            e.wall_seconds,
             e.frames_published,
             e.file.total_messages(),
             e.file.file_bytes as f64 / 1e6,
