@@ -461,15 +461,7 @@ async fn a_teleoperation_episode_is_recorded_whole_and_replays_into_the_same_epi
         );
         let strip = |m: &Recorded| {
             let mut m = m.clone();
-            match &mut m {
-                Recorded::Frame(h, _)
-                | Recorded::State(h, _)
-                | Recorded::Command(h, _)
-                | Recorded::Gaze(h, _)
-                | Recorded::Head(h, _)
-                | Recorded::Mode(h, _)
-                | Recorded::EStop(h, _) => h.sent_ns = 0,
-            }
+            m.header_mut().sent_ns = 0;
             m
         };
         assert_eq!(strip(x), strip(y));
@@ -761,16 +753,7 @@ fn messages_without_wall_clock(path: &Path) -> Vec<Recorded> {
     let report = EpisodeReader::open(path)
         .unwrap()
         .messages(|mut r, _| {
-            let h = match &mut r {
-                Recorded::Frame(h, _)
-                | Recorded::State(h, _)
-                | Recorded::Command(h, _)
-                | Recorded::Gaze(h, _)
-                | Recorded::Head(h, _)
-                | Recorded::Mode(h, _)
-                | Recorded::EStop(h, _) => h,
-            };
-            h.sent_ns = 0;
+            r.header_mut().sent_ns = 0;
             out.push(r);
         })
         .unwrap();

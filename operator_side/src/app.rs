@@ -276,6 +276,7 @@ impl OperatorApp {
     /// Subscribe to the robot's frames and state and open the command publishers.
     pub async fn connect(link: &Link, cfg: AppConfig, sources: Sources) -> Result<Self, AppError> {
         let keys = RobotKeys::new(&cfg.robot)?;
+        let lockstep = matches!(cfg.clock, AppClock::Lockstep(_));
         if let AppClock::Lockstep(l) = cfg.clock {
             // The lockstep mode request is sent once: wait until the robot's subscriptions have
             // reached this session. Its liveliness token is declared after them, so seeing the
@@ -305,8 +306,18 @@ impl OperatorApp {
                 .await?,
             cmd: link.publisher::<TeleopCommand>(&keys.command()).await?,
             mode: link.publisher::<ModeRequest>(&keys.mode()).await?,
-            gaze: link.publisher::<GazeSample>(&keys.gaze()).await?,
-            head: link.publisher::<HeadPose>(&keys.head()).await?,
+            // On the lockstep clock the tracking streams are recorded as part of a run that
+            // must equal its seed's: they wait out congestion instead of dropping.
+            gaze: if lockstep {
+                link.publisher_lossless::<GazeSample>(&keys.gaze()).await?
+            } else {
+                link.publisher::<GazeSample>(&keys.gaze()).await?
+            },
+            head: if lockstep {
+                link.publisher_lossless::<HeadPose>(&keys.head()).await?
+            } else {
+                link.publisher::<HeadPose>(&keys.head()).await?
+            },
             record: link
                 .publisher::<RecordControl>(&keys.record_control())
                 .await?,

@@ -438,8 +438,20 @@ pub async fn start(cfg: AgentConfig, link: &Link, hw: Hardware) -> Result<AgentH
         estop: link.subscribe(&keys.estop(), Delivery::Fifo(64)).await?,
         mode: link.subscribe(&keys.mode(), Delivery::Fifo(16)).await?,
     };
-    let state_pub: Publisher<RobotState> = link.publisher(&keys.state()).await?;
-    let frame_pub: Publisher<StereoFrame> = link.publisher(&keys.stereo()).await?;
+    // In lockstep teleoperation a lost state or frame would make the run differ from its
+    // seed's (and stall the operator that waits for it): they wait out congestion instead.
+    let (state_pub, frame_pub): (Publisher<RobotState>, Publisher<StereoFrame>) =
+        if cfg.teleop_lockstep.is_some() {
+            (
+                link.publisher_lossless(&keys.state()).await?,
+                link.publisher_lossless(&keys.stereo()).await?,
+            )
+        } else {
+            (
+                link.publisher(&keys.state()).await?,
+                link.publisher(&keys.stereo()).await?,
+            )
+        };
     let token = link.liveliness_token(&keys.alive()).await?;
 
     let stop = Arc::new(AtomicBool::new(false));

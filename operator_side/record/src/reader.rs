@@ -189,6 +189,20 @@ impl Recorded {
         }
     }
 
+    /// The envelope, to edit (e.g. to zero its wall-clock `sent_ns` before comparing two
+    /// recordings).
+    pub fn header_mut(&mut self) -> &mut Header {
+        match self {
+            Recorded::Frame(h, _)
+            | Recorded::State(h, _)
+            | Recorded::Command(h, _)
+            | Recorded::Gaze(h, _)
+            | Recorded::Head(h, _)
+            | Recorded::Mode(h, _)
+            | Recorded::EStop(h, _) => h,
+        }
+    }
+
     pub fn topic(&self) -> Topic {
         match self {
             Recorded::Frame(..) => Topic::Stereo,

@@ -141,6 +141,17 @@ impl Link {
         Publisher::declare(&self.session, key).await
     }
 
+    /// A publisher of `M` on `key` whose puts wait under congestion instead of dropping, at
+    /// the priority of `M`'s class: for lockstep runs, where a message lost to congestion
+    /// would make the run differ from the seed's (telemetry and frames otherwise drop by
+    /// design). A slow subscriber then slows the publisher down.
+    pub async fn publisher_lossless<M: Message>(
+        &self,
+        key: &str,
+    ) -> Result<Publisher<M>, LinkError> {
+        Publisher::declare_with(&self.session, key, CongestionControl::Block).await
+    }
+
     /// Subscribe to `M` on `key` (a key expression; may contain wildcards).
     pub async fn subscribe<M: Message>(
         &self,

@@ -23,10 +23,19 @@ pub struct Publisher<M: Message> {
 
 impl<M: Message> Publisher<M> {
     pub(crate) async fn declare(session: &zenoh::Session, key: &str) -> Result<Self, LinkError> {
+        Self::declare_with(session, key, qos_of::<M>().congestion).await
+    }
+
+    /// [`Publisher::declare`] with the message class's congestion control replaced.
+    pub(crate) async fn declare_with(
+        session: &zenoh::Session,
+        key: &str,
+        congestion: zenoh::qos::CongestionControl,
+    ) -> Result<Self, LinkError> {
         let q = qos_of::<M>();
         let inner = session
             .declare_publisher(key.to_owned())
-            .congestion_control(q.congestion)
+            .congestion_control(congestion)
             .priority(q.priority)
             .express(q.express)
             .await
