@@ -524,20 +524,16 @@ pub async fn run(
         robot.stop()?;
         // A lockstep robot that stopped waiting for the operator (or dropped its messages)
         // ran on alone: that episode is not the seed's, whatever the plate says.
-        let report = match report {
-            Ok(_) if counters.teleop_wait_timeouts + counters.teleop_far_ahead > 0 => {
-                Err(kubi_operator::session::SessionError::App(
-                    kubi_operator::app::AppError::Timeout(format!(
-                        "the lockstep robot lost the operator ({} wait timed out, {} messages \
-                         stamped far ahead): the episode did not run in step",
-                        counters.teleop_wait_timeouts, counters.teleop_far_ahead
-                    )),
-                ))
-            }
-            r => r,
-        };
-        let outcome = match &report {
-            Ok(r) if r.finished && check.on_plate => Outcome::Success,
+        let out_of_step =
+            (counters.teleop_wait_timeouts + counters.teleop_far_ahead > 0).then(|| {
+                format!(
+                    "the lockstep robot lost the operator ({} wait timed out, {} messages \
+                     stamped far ahead): the episode did not run in step",
+                    counters.teleop_wait_timeouts, counters.teleop_far_ahead
+                )
+            });
+        let outcome = match (&report, &out_of_step) {
+            (Ok(r), None) if r.finished && check.on_plate => Outcome::Success,
             _ => Outcome::Failure,
         };
         recorder.stop_episode(outcome)?;
@@ -559,7 +555,11 @@ pub async fn run(
             seconds: report.as_ref().map_or(0.0, |r| r.duration_s),
             wall_seconds: t_episode.elapsed().as_secs_f64(),
             frames_published,
-            session_error: report.as_ref().err().map(|e| format!("{e:#}")),
+            session_error: report
+                .as_ref()
+                .err()
+                .map(|e| format!("{e:#}"))
+                .or(out_of_step),
             file,
         };
         if let Some(f) = lines_file.as_mut() {

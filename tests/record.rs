@@ -31,6 +31,12 @@ use kubi_robot_model::scene;
 
 const WAIT: Duration = Duration::from_secs(15);
 
+/// Taken by the tests that stream at 125 Hz over Zenoh's dropping QoS and assert that nothing
+/// was lost (a teleoperated episode, a recorder killed mid-episode), and by the one that keeps
+/// both cores busy (lockstep collection): run side by side on 2 cores, the first two saw the
+/// transport drop a state while the third ran.
+static STREAMING: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 /// The publishers' sessions let droppable messages wait this long for the link: Zenoh's 1 ms
 /// default drops frames and state when a loaded 2-core CI machine starves the transmit task
 /// (session 9's CI lost some that way), and this test is about the recorder losing nothing
@@ -206,6 +212,7 @@ fn settled(r: &RecorderReport, t: Topic, n: u64) -> bool {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_teleoperation_episode_is_recorded_whole_and_replays_into_the_same_episode() {
+    let _streaming = STREAMING.lock().await;
     let dir = tempfile::tempdir().unwrap();
     let robot = "rec-e2e";
     let keys = RobotKeys::new(robot).unwrap();
@@ -539,6 +546,7 @@ fn kubi(args: &[&str]) -> (bool, String) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_recorder_killed_mid_episode_leaves_a_file_that_repair_salvages() {
+    let _streaming = STREAMING.lock().await;
     let dir = tempfile::tempdir().unwrap();
     let robot = "rec-kill";
     let keys = RobotKeys::new(robot).unwrap();
@@ -773,6 +781,7 @@ fn messages_without_wall_clock(path: &Path) -> Vec<Recorded> {
 /// `kubi collect`'s own code, every file read back and compared.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn lockstep_collection_records_the_same_messages_from_the_same_seed() {
+    let _streaming = STREAMING.lock().await;
     let dir = tempfile::tempdir().unwrap();
     let collect = |run: &str| -> kubi::collect::CollectArgs {
         let out = dir.path().join(run).to_string_lossy().into_owned();
@@ -827,15 +836,11 @@ async fn lockstep_collection_records_the_same_messages_from_the_same_seed() {
             messages_without_wall_clock(&a.file.path),
             messages_without_wall_clock(&b.file.path),
         );
-        for t in [
-            Topic::Stereo,
-            Topic::State,
-            Topic::Command,
-            Topic::Gaze,
-            Topic::Head,
-        ] {
+        // The operator's tracking streams, one sample per display frame once a camera frame is
+        // on display.
+        for t in [Topic::Gaze, Topic::Head] {
             assert!(
-                count(&ma, t) > 20,
+                count(&ma, t) > 300,
                 "episode {}: {} {t:?} messages",
                 a.index,
                 count(&ma, t)
@@ -852,17 +857,24 @@ async fn lockstep_collection_records_the_same_messages_from_the_same_seed() {
         for (x, y) in ma.iter().zip(&mb) {
             assert_eq!(x, y, "episode {}", a.index);
         }
-        // The neck moved (the expert searched and fixated): the comparison is of an episode
-        // that did something.
-        let neck = |m: &[Recorded]| {
-            m.iter()
-                .filter_map(|r| match r {
-                    Recorded::State(_, s) => Some(s.neck.yaw.abs() + s.neck.pitch.abs()),
-                    _ => None,
-                })
-                .fold(0.0, f64::max)
-        };
-        assert!(neck(&ma) > 0.1, "episode {}: neck {}", a.index, neck(&ma));
+        // The neck moved from its start (the expert searched and fixated): the comparison is
+        // of an episode that did something.
+        let necks: Vec<NeckPose> = ma
+            .iter()
+            .filter_map(|r| match r {
+                Recorded::State(_, s) => Some(s.neck),
+                _ => None,
+            })
+            .collect();
+        let turned = necks
+            .iter()
+            .map(|n| (n.yaw - necks[0].yaw).hypot(n.pitch - necks[0].pitch))
+            .fold(0.0, f64::max);
+        assert!(
+            turned > 0.1,
+            "episode {}: neck turned {turned} rad",
+            a.index
+        );
         episodes.push(ma);
     }
     // The two episodes of a run differ (different apples): equality above is not vacuous.

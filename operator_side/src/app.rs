@@ -127,6 +127,16 @@ pub struct LockstepClock {
     pub patience: Duration,
 }
 
+impl AppClock {
+    /// The lockstep clock, if the app runs on one.
+    pub fn lockstep(&self) -> Option<LockstepClock> {
+        match self {
+            AppClock::Lockstep(l) => Some(*l),
+            AppClock::Wall => None,
+        }
+    }
+}
+
 impl LockstepClock {
     /// The sim time of the robot's last tick at or before `c`.
     pub fn robot_reached(&self, c: u64) -> u64 {
@@ -276,8 +286,8 @@ impl OperatorApp {
     /// Subscribe to the robot's frames and state and open the command publishers.
     pub async fn connect(link: &Link, cfg: AppConfig, sources: Sources) -> Result<Self, AppError> {
         let keys = RobotKeys::new(&cfg.robot)?;
-        let lockstep = matches!(cfg.clock, AppClock::Lockstep(_));
-        if let AppClock::Lockstep(l) = cfg.clock {
+        let lockstep = cfg.clock.lockstep();
+        if let Some(l) = lockstep {
             // The lockstep mode request is sent once: wait until the robot's subscriptions have
             // reached this session. Its liveliness token is declared after them, so seeing the
             // token means they are known (a publisher's matching status alone would be
@@ -308,16 +318,12 @@ impl OperatorApp {
             mode: link.publisher::<ModeRequest>(&keys.mode()).await?,
             // On the lockstep clock the tracking streams are recorded as part of a run that
             // must equal its seed's: they wait out congestion instead of dropping.
-            gaze: if lockstep {
-                link.publisher_lossless::<GazeSample>(&keys.gaze()).await?
-            } else {
-                link.publisher::<GazeSample>(&keys.gaze()).await?
-            },
-            head: if lockstep {
-                link.publisher_lossless::<HeadPose>(&keys.head()).await?
-            } else {
-                link.publisher::<HeadPose>(&keys.head()).await?
-            },
+            gaze: link
+                .publisher_lossless_if(&keys.gaze(), lockstep.is_some())
+                .await?,
+            head: link
+                .publisher_lossless_if(&keys.head(), lockstep.is_some())
+                .await?,
             record: link
                 .publisher::<RecordControl>(&keys.record_control())
                 .await?,
@@ -385,7 +391,7 @@ impl OperatorApp {
     /// of wall time; on the lockstep clock, its `patience`), returning that state.
     pub fn enter_teleop(&mut self, timeout: Duration) -> Result<RobotState, AppError> {
         let start = Instant::now();
-        if let AppClock::Lockstep(l) = self.cfg.clock {
+        if let Some(l) = self.cfg.clock.lockstep() {
             // One request, stamped with the robot's tick 0, where the robot waits for it (the
             // command lane is reliable, and `connect` waited for the robot's subscriptions). On
             // the wall clock the request is repeated; here a repeat would be applied, and
@@ -533,10 +539,7 @@ impl OperatorApp {
                 .periods_ms
                 .push((t_step - last).as_secs_f64() * 1e3);
         }
-        let lockstep = match self.cfg.clock {
-            AppClock::Lockstep(l) => Some(l),
-            AppClock::Wall => None,
-        };
+        let lockstep = self.cfg.clock.lockstep();
         // The frame's time. On the lockstep clock every source reads it and every message is
         // stamped with it; on the wall clock each reads the clock when it is called, as a
         // device samples.
@@ -683,7 +686,7 @@ impl OperatorApp {
             let (info, pixels) = self.step(target, want_pixels)?;
             on_frame(&info, pixels.as_ref());
             let finished = done(&info);
-            if let AppClock::Lockstep(l) = self.cfg.clock {
+            if let Some(l) = self.cfg.clock.lockstep() {
                 // Virtual time: the timeout counts the session's time, and nothing sleeps.
                 let over = info.t_ns.saturating_sub(l.start_ns) as u128 > timeout.as_nanos();
                 if finished || over {

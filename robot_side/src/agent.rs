@@ -440,18 +440,11 @@ pub async fn start(cfg: AgentConfig, link: &Link, hw: Hardware) -> Result<AgentH
     };
     // In lockstep teleoperation a lost state or frame would make the run differ from its
     // seed's (and stall the operator that waits for it): they wait out congestion instead.
-    let (state_pub, frame_pub): (Publisher<RobotState>, Publisher<StereoFrame>) =
-        if cfg.teleop_lockstep.is_some() {
-            (
-                link.publisher_lossless(&keys.state()).await?,
-                link.publisher_lossless(&keys.stereo()).await?,
-            )
-        } else {
-            (
-                link.publisher(&keys.state()).await?,
-                link.publisher(&keys.stereo()).await?,
-            )
-        };
+    let lossless = cfg.teleop_lockstep.is_some();
+    let state_pub: Publisher<RobotState> =
+        link.publisher_lossless_if(&keys.state(), lossless).await?;
+    let frame_pub: Publisher<StereoFrame> =
+        link.publisher_lossless_if(&keys.stereo(), lossless).await?;
     let token = link.liveliness_token(&keys.alive()).await?;
 
     let stop = Arc::new(AtomicBool::new(false));
@@ -968,20 +961,15 @@ impl Control {
         true
     }
 
-    /// Whether lockstep teleoperation is on ([`AgentConfig::teleop_lockstep`], which `start`
-    /// accepts in lockstep time only).
-    fn lockstep_teleop_on(&self) -> bool {
-        self.cfg.teleop_lockstep.is_some() && self.cfg.time == TimeMode::Lockstep
-    }
-
     /// Lockstep teleoperation ([`AgentConfig::teleop_lockstep`]): block until the operator's
     /// clock has reached `t` (a command-lane message stamped `≥ t`), the loop is stopped, or the
     /// operator is taken for gone. Does nothing in every other mode.
     fn wait_for_operator(&mut self, t: u64) {
+        // `start` accepts `teleop_lockstep` in lockstep time only.
         let Some(patience) = self.cfg.teleop_lockstep else {
             return;
         };
-        if !self.lockstep_teleop_on() || self.lockstep_teleop.gone {
+        if self.lockstep_teleop.gone {
             return;
         }
         let deadline = std::time::Instant::now() + patience;
@@ -1026,7 +1014,7 @@ impl Control {
                 self.recover(safety);
             }
         }
-        let (modes, commands) = if self.lockstep_teleop_on() {
+        let (modes, commands) = if self.cfg.teleop_lockstep.is_some() {
             self.take_operator_messages(now);
             let l = &mut self.lockstep_teleop;
             (due(&mut l.modes, now), due(&mut l.commands, now))

@@ -8,20 +8,7 @@ It also prints the scripted expert's count on the same plan (s13-expert-table1-t
 Run: python3 docs/results/experiment-cpu/s14-table1-k6.py
 """
 
-import json
-import os
-
-HERE = os.path.dirname(os.path.abspath(__file__))
-
-
-def load(name):
-    with open(os.path.join(HERE, name)) as f:
-        return {(t["position"], t["seed"], t["trial"]): t for t in map(json.loads, filter(str.strip, f))}
-
-
-def rate(trials, pick=lambda t: True):
-    sel = [t for t in trials if pick(t)]
-    return sum(t["class"] == "success" for t in sel), len(sel)
+from trials import load, rate, table1_cells
 
 
 def main():
@@ -34,19 +21,13 @@ def main():
     print("| added latency | all | in view | out of view | wholly out | failures | gaps, stalls | uncovered after the first chunk | model |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name, ts in (("0 ms (Table I)", a), ("200 ms (K = 6)", b)):
-        ok, n = rate(ts)
-        iv = rate(ts, lambda t: t["in_view"])
-        ov = rate(ts, lambda t: not t["in_view"])
-        wo = rate(ts, lambda t: all(v == "outside" for v in t["rest_visibility"]))
-        fails = {}
-        for t in ts:
-            if t["class"] != "success":
-                fails[t["class"]] = fails.get(t["class"], 0) + 1
+        cells = table1_cells(ts)
+        # This table shows the count without the percentage.
+        all_ = cells["all"].split(" ")[0]
         c = lambda k: sum(t["counters"].get(k, 0) for t in ts)
-        hashes = ",".join(sorted({t["policy_hash"][:12] for t in ts}))
-        fail_s = ", ".join(f"{v} {k}" for k, v in sorted(fails.items())) or "—"
-        print(f"| {name} | {ok}/{n} | {iv[0]}/{iv[1]} | {ov[0]}/{ov[1]} | {wo[0]}/{wo[1]} | {fail_s} | "
-              f"{c('policy_gaps')}, {c('policy_stalls')} | {c('policy_uncovered') - c('policy_waiting')} | {hashes} |")
+        print(f"| {name} | {all_} | {cells['in_view']} | {cells['out_of_view']} | {cells['wholly_out']} | "
+              f"{cells['failures']} | {c('policy_gaps')}, {c('policy_stalls')} | "
+              f"{c('policy_uncovered') - c('policy_waiting')} | {cells['models']} |")
     ok0, _ = rate(a)
     ok6, _ = rate(b)
     if ok0:

@@ -17,6 +17,7 @@ $K eval --sim --oracle --policy oracle --mode deterministic --seconds 25 --seeds
 $K eval --sim --models $M --policy neck --mode deployed --seconds 25 --seeds 1001,1002 --trials 2 \
   --jobs 1 $C --out out/exp15/deployed-table1-neck
 # Lockstep collection against real time, this tree's build (docs/design/lockstep-collection.md)
+# -> /tmp/<run>/episodes.jsonl, committed as s15-collect-{lockstep-a,lockstep-b,real-time}-episodes.jsonl
 cargo build -p kubi
 for run in lkA lkB; do
   ./target/debug/kubi collect --episodes 2 --seed 5 --positions 2,20 --out /tmp/$run --resume

@@ -7,36 +7,15 @@ matched by placement (grid, seed, trial). The command is in s15-commands.sh.
 Run: python3 docs/results/experiment-cpu/s15-deployed.py
 """
 
-import json
-import os
 import statistics
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-
-
-def load(name):
-    with open(os.path.join(HERE, name)) as f:
-        return {(t["position"], t["seed"], t["trial"]): t for t in map(json.loads, filter(str.strip, f))}
-
-
-def rate(trials, pick=lambda t: True):
-    sel = [t for t in trials if pick(t)]
-    return sum(t["class"] == "success" for t in sel), len(sel)
+from trials import load, table1_cells
 
 
 def row(name, ts):
-    ok, n = rate(ts)
-    iv = rate(ts, lambda t: t["in_view"])
-    ov = rate(ts, lambda t: not t["in_view"])
-    wo = rate(ts, lambda t: all(v == "outside" for v in t["rest_visibility"]))
-    fails = {}
-    for t in ts:
-        if t["class"] != "success":
-            fails[t["class"]] = fails.get(t["class"], 0) + 1
-    fail_s = ", ".join(f"{v} {k}" for k, v in sorted(fails.items())) or "—"
-    hashes = ",".join(sorted({t["policy_hash"][:12] for t in ts}))
-    pct = f" ({100 * ok / n:.1f} %)" if n else ""
-    print(f"| {name} | {ok}/{n}{pct} | {iv[0]}/{iv[1]} | {ov[0]}/{ov[1]} | {wo[0]}/{wo[1]} | {fail_s} | {hashes} |")
+    c = table1_cells(ts)
+    print(f"| {name} | {c['all']} | {c['in_view']} | {c['out_of_view']} | {c['wholly_out']} | "
+          f"{c['failures']} | {c['models']} |")
 
 
 def main():

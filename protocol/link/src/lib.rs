@@ -141,15 +141,22 @@ impl Link {
         Publisher::declare(&self.session, key).await
     }
 
-    /// A publisher of `M` on `key` whose puts wait under congestion instead of dropping, at
-    /// the priority of `M`'s class: for lockstep runs, where a message lost to congestion
-    /// would make the run differ from the seed's (telemetry and frames otherwise drop by
-    /// design). A slow subscriber then slows the publisher down.
-    pub async fn publisher_lossless<M: Message>(
+    /// A publisher of `M` on `key`; with `lossless`, its puts wait under congestion instead of
+    /// dropping (at the priority of `M`'s class): for lockstep runs, where a message lost to
+    /// congestion would make the run differ from its seed's (telemetry, frames and tracking
+    /// otherwise drop by design). A slow subscriber then slows the publisher down. Without
+    /// `lossless` it is [`Link::publisher`].
+    pub async fn publisher_lossless_if<M: Message>(
         &self,
         key: &str,
+        lossless: bool,
     ) -> Result<Publisher<M>, LinkError> {
-        Publisher::declare_with(&self.session, key, CongestionControl::Block).await
+        let congestion = if lossless {
+            CongestionControl::Block
+        } else {
+            qos_of::<M>().congestion
+        };
+        Publisher::declare_with(&self.session, key, congestion).await
     }
 
     /// Subscribe to `M` on `key` (a key expression; may contain wildcards).
