@@ -151,6 +151,9 @@ pub struct Options {
     pub trials: Option<u32>,
     /// Training steps instead of the profile's.
     pub steps: Option<u32>,
+    /// Conditions to collect, train and evaluate (`neck`, `no_neck`; all when empty). The
+    /// expert's rows are evaluated whichever are named.
+    pub variants: Vec<String>,
 }
 
 /// How often an evaluation stage killed by a signal is started (it resumes each time).
@@ -354,13 +357,24 @@ pub fn run(layout: &Layout, kubi: &Path, o: &Options) -> Result<()> {
         "--height".to_owned(),
         p.height.to_string(),
     ];
-    let variants = [
+    let variants: Vec<_> = [
         ("neck", 1u64, p.episodes_neck),
         ("no_neck", 2, p.episodes_no_neck),
-    ];
+    ]
+    .into_iter()
+    .filter(|(v, _, _)| o.variants.is_empty() || o.variants.iter().any(|w| w == v))
+    .collect();
     if want(o, "collect") {
         let mut group = Vec::new();
-        for (v, seed, episodes) in variants {
+        for &(v, seed, episodes) in &variants {
+            // A variant whose model is trained needs no data: the collection is not
+            // committed (gigabytes of frames), the model is, so a later session on another
+            // machine goes on from the model.
+            let model = out.join("train").join(v).join("onnx/manifest.json");
+            if model.exists() {
+                println!("collect {v}: its model {} exists, skipped", model.display());
+                continue;
+            }
             let mut cmd = Command::new(kubi);
             cmd.args([
                 "collect",
@@ -398,9 +412,21 @@ pub fn run(layout: &Layout, kubi: &Path, o: &Options) -> Result<()> {
     }
     if want(o, "train") {
         let mut group = Vec::new();
-        for (v, _, _) in variants {
+        let trained = |v: &str| {
+            out.join("train")
+                .join(v)
+                .join("onnx/manifest.json")
+                .exists()
+        };
+        // The torch threads are shared among the trainings that run at once.
+        let at_once = variants
+            .iter()
+            .filter(|(v, _, _)| !trained(v))
+            .count()
+            .max(1);
+        for &(v, _, _) in &variants {
             let dir = out.join("train").join(v);
-            if dir.join("onnx/manifest.json").exists() {
+            if trained(v) {
                 println!("train {v}: {} exists, skipped", dir.join("onnx").display());
                 continue;
             }
@@ -420,7 +446,7 @@ pub fn run(layout: &Layout, kubi: &Path, o: &Options) -> Result<()> {
                 cmd.args(["--no-neck", "--drop-out-of-view"]);
             }
             if parallel {
-                cmd.args(["--threads", &(o.jobs / 2).to_string()]);
+                cmd.args(["--threads", &(o.jobs / at_once).max(1).to_string()]);
                 layout.apply(&mut cmd);
                 group.push((format!("train_{v}"), cmd));
             } else {
@@ -431,7 +457,8 @@ pub fn run(layout: &Layout, kubi: &Path, o: &Options) -> Result<()> {
     }
     if want(o, "eval") {
         for mode in &o.modes {
-            for row in ["expert", "neck", "no_neck"] {
+            let rows = std::iter::once("expert").chain(variants.iter().map(|(v, _, _)| *v));
+            for row in rows {
                 let mut cmd = Command::new(kubi);
                 cmd.args(["eval", "--sim", "--mode", mode])
                     .args(["--seconds", &p.eval_seconds.to_string()])

@@ -123,6 +123,10 @@ enum Cmd {
         /// model from a few episodes is not the experiment).
         #[arg(long)]
         episodes: Option<usize>,
+        /// Only these conditions (comma-separated: neck, no_neck; default both), e.g. one a
+        /// session where the machine has time for one collection and training.
+        #[arg(long, value_delimiter = ',', value_parser = ["neck", "no_neck"])]
+        variants: Vec<String>,
     },
     /// Setup (plus libturbojpeg), then cargo bench -p kubi-protocol --features bench-turbojpeg.
     Bench {
@@ -188,6 +192,7 @@ fn dispatch(cmd: Cmd) -> Result<ExitCode> {
             trials,
             steps,
             episodes,
+            variants,
         } => {
             let mut profile = experiment::Profile::named(&profile)?;
             if let Some(e) = episodes {
@@ -215,6 +220,7 @@ fn dispatch(cmd: Cmd) -> Result<ExitCode> {
                 seeds,
                 trials,
                 steps,
+                variants,
             };
             experiment::run(&layout, &layout.path("target/debug/kubi"), &o)?;
             Ok(ExitCode::SUCCESS)
@@ -268,6 +274,7 @@ struct StepResult {
 
 fn test(layout: &Layout, no_lint: bool, train: bool, extra: &[String]) -> Result<ExitCode> {
     let mut results: Vec<StepResult> = Vec::new();
+    let mut test_failures = run::FailureNotes::default();
     let mut step = |name: &'static str, f: &mut dyn FnMut() -> Result<bool>| -> bool {
         println!("\n==> {name}");
         let timer = Timer::start();
@@ -312,7 +319,8 @@ fn test(layout: &Layout, no_lint: bool, train: bool, extra: &[String]) -> Result
             });
         }
         step("cargo test", &mut || {
-            let mut cmd = cargo(layout, &["test"]);
+            // Every test binary runs even after one fails, so one CI run names every failure.
+            let mut cmd = cargo(layout, &["test", "--no-fail-fast"]);
             if !names_package(extra) {
                 // The OpenXR path's frame conversions and its Vulkan interop (run on lavapipe
                 // with plain Vulkan standing in for the runtime) only build with the feature;
@@ -337,7 +345,7 @@ fn test(layout: &Layout, no_lint: bool, train: bool, extra: &[String]) -> Result
                     println!("(RUST_TEST_THREADS={TEST_THREADS})");
                 }
             }
-            run::status(&mut cmd)
+            run::status_noting_failures(&mut cmd, &mut test_failures)
         });
         if train && !names_package(extra) {
             step("python tests", &mut || {
@@ -364,7 +372,7 @@ fn test(layout: &Layout, no_lint: bool, train: bool, extra: &[String]) -> Result
                 );
                 cmd.args(["--", "--ignored", "--nocapture"]);
                 cmd.env("RUST_TEST_THREADS", TEST_THREADS);
-                run::status(&mut cmd)
+                run::status_noting_failures(&mut cmd, &mut test_failures)
             });
         }
     }
@@ -377,6 +385,16 @@ fn test(layout: &Layout, no_lint: bool, train: bool, extra: &[String]) -> Result
             if r.ok { "ok" } else { "FAILED" },
             r.secs
         );
+    }
+    if !test_failures.lines.is_empty() {
+        // Last, so a log cut to its tail still names them.
+        println!("\nfailed tests (the lines that named them above):");
+        for line in &test_failures.lines {
+            println!("  {line}");
+        }
+        if test_failures.dropped > 0 {
+            println!("  … and {} more such lines", test_failures.dropped);
+        }
     }
     let failed: Vec<&str> = results.iter().filter(|r| !r.ok).map(|r| r.name).collect();
     if failed.is_empty() {

@@ -2,6 +2,7 @@
 
 use std::ffi::OsStr;
 use std::fmt::Write as _;
+use std::io::{BufRead as _, BufReader, Write as _};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -36,6 +37,68 @@ pub fn status(cmd: &mut Command) -> Result<bool> {
         .status()
         .with_context(|| format!("could not start `{}`", display(cmd)))?;
     Ok(status.success())
+}
+
+/// Run a test command with inherited stderr, echoing its stdout line by line and keeping
+/// what says which tests failed (see [`FailureNotes`]); `Ok(true)` when it exited with 0.
+///
+/// A log that keeps only its tail (CI's) otherwise loses the failing test's name: the summary
+/// prints these notes last.
+pub fn status_noting_failures(cmd: &mut Command, notes: &mut FailureNotes) -> Result<bool> {
+    println!("$ {}", display(cmd));
+    let mut child = cmd
+        .stdout(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("could not start `{}`", display(cmd)))?;
+    if let Some(out) = child.stdout.take() {
+        let mut stdout = std::io::stdout();
+        for line in BufReader::new(out).split(b'\n') {
+            let Ok(line) = line else { break };
+            // Echo the bytes as they came, and go on even where the console is gone.
+            let _ = stdout.write_all(&line);
+            let _ = stdout.write_all(b"\n");
+            let _ = stdout.flush();
+            notes.see(&String::from_utf8_lossy(&line));
+        }
+    }
+    let status = child
+        .wait()
+        .with_context(|| format!("waiting for `{}`", display(cmd)))?;
+    Ok(status.success())
+}
+
+/// The lines of a libtest run that say what failed: `test NAME ... FAILED`, each
+/// `thread 'NAME' panicked at FILE:LINE:COL:` with the message line after it, and the
+/// `test result: FAILED` counts. At most [`FailureNotes::MAX`] lines are kept.
+#[derive(Debug, Default)]
+pub struct FailureNotes {
+    pub lines: Vec<String>,
+    /// The previous line was a panic's location: its message comes next.
+    after_panic: bool,
+    pub dropped: usize,
+}
+
+impl FailureNotes {
+    pub const MAX: usize = 60;
+
+    pub fn see(&mut self, line: &str) {
+        let line = line.trim_end();
+        let keep = std::mem::take(&mut self.after_panic)
+            || (line.starts_with("test ") && line.ends_with(" FAILED"))
+            || line.starts_with("test result: FAILED")
+            || {
+                let panic = line.starts_with("thread '") && line.contains("' panicked at ");
+                self.after_panic = panic;
+                panic
+            };
+        if keep {
+            if self.lines.len() < Self::MAX {
+                self.lines.push(line.to_owned());
+            } else {
+                self.dropped += 1;
+            }
+        }
+    }
 }
 
 /// Run with inherited stdio and fail unless it exits with status 0.
@@ -102,6 +165,38 @@ pub fn cargo() -> Command {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn failure_notes_keep_the_failing_tests_and_their_panics_only() {
+        let mut notes = FailureNotes::default();
+        for line in [
+            "running 3 tests",
+            "test a_passing_one ... ok",
+            "test lockstep_collection ... FAILED",
+            "---- lockstep_collection stdout ----",
+            "thread 'lockstep_collection' panicked at tests/record.rs:812:5:",
+            "assertion `left == right` failed: states",
+            "  left: 501",
+            "note: run with `RUST_BACKTRACE=1`",
+            "test result: FAILED. 2 passed; 1 failed; 0 ignored",
+        ] {
+            notes.see(line);
+        }
+        assert_eq!(
+            notes.lines,
+            [
+                "test lockstep_collection ... FAILED",
+                "thread 'lockstep_collection' panicked at tests/record.rs:812:5:",
+                "assertion `left == right` failed: states",
+                "test result: FAILED. 2 passed; 1 failed; 0 ignored",
+            ]
+        );
+        for _ in 0..FailureNotes::MAX + 5 {
+            notes.see("test another ... FAILED");
+        }
+        assert_eq!(notes.lines.len(), FailureNotes::MAX);
+        assert_eq!(notes.dropped, 9);
+    }
 
     #[test]
     fn display_quotes_only_when_needed() {
