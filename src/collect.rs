@@ -28,7 +28,7 @@ use kubi_operator::session::{SessionConfig, run_scripted};
 use kubi_protocol::messages::{EpisodeInfo, OperatorMode, Outcome};
 use kubi_protocol::rand::SplitMix64;
 use kubi_record::EpisodeSummary;
-use kubi_record::{Recorder, RecorderConfig, RecorderEvent};
+use kubi_record::{Recorder, RecorderConfig, RecorderEvent, RecorderReport, Topic};
 use kubi_robot::agent::TimeMode;
 use kubi_robot::config::RobotConfig;
 use kubi_robot::sim::{SimRobot, SimSetup};
@@ -477,6 +477,8 @@ pub async fn run(
             }
         });
         let t_episode = Instant::now();
+        // What the recorder had before this episode's robot published anything.
+        let recorded_before = recorder.report();
         let robot = SimRobot::start(&robot_link, setup).await?;
         let expert = a.expert_for(k);
         recorder.start_episode(EpisodeInfo {
@@ -532,6 +534,39 @@ pub async fn run(
                     counters.teleop_wait_timeouts, counters.teleop_far_ahead
                 )
             });
+        // Close the file only once the recorder has what the robot and the operator sent: its
+        // session is a third one, and the last state, frame and command may still be on the
+        // way when the operator's session ends. In lockstep nothing is dropped on the way, so
+        // a message still missing after the wait is a failed episode; in real time the
+        // streams may drop under load, and the wait is short.
+        let sent = report.as_ref().ok().map(|r| {
+            [
+                (Topic::State, counters.states_published),
+                (Topic::Stereo, counters.frames_published),
+                (Topic::Command, r.app.commands),
+                (Topic::Gaze, r.app.gaze),
+                (Topic::Head, r.app.heads),
+            ]
+        });
+        let missing = match &sent {
+            Some(sent) => {
+                let settle = if lockstep {
+                    RECORDER_SETTLE
+                } else {
+                    Duration::from_secs(1)
+                };
+                recorder_caught_up(&recorder, &recorded_before, sent, settle).await
+            }
+            None => Vec::new(),
+        };
+        let out_of_step = out_of_step.or_else(|| {
+            (lockstep && !missing.is_empty()).then(|| {
+                format!(
+                    "the recorder did not receive everything sent within {RECORDER_SETTLE:?}                      (missing: {}): the file is not the whole episode",
+                    missing.join(", ")
+                )
+            })
+        });
         let outcome = match (&report, &out_of_step) {
             (Ok(r), None) if r.finished && check.on_plate => Outcome::Success,
             _ => Outcome::Failure,
@@ -607,6 +642,38 @@ pub async fn run(
 
 /// The next episode the recorder closes, within `timeout` (a failure of the recorder is an
 /// error).
+/// How long a lockstep episode's end waits for the recorder to receive what was sent.
+const RECORDER_SETTLE: Duration = Duration::from_secs(10);
+
+/// Wait up to `within` until the recorder has received, since `before`, at least the `sent`
+/// count of each topic and has written its queue; returns what is still missing then
+/// (`"state 501 of 502"`, …), empty once it has caught up.
+async fn recorder_caught_up(
+    recorder: &Recorder,
+    before: &RecorderReport,
+    sent: &[(Topic, u64)],
+    within: Duration,
+) -> Vec<String> {
+    let deadline = Instant::now() + within;
+    loop {
+        let now = recorder.report();
+        let missing: Vec<String> = sent
+            .iter()
+            .filter_map(|&(t, n)| {
+                let got = now
+                    .topic(t)
+                    .received
+                    .saturating_sub(before.topic(t).received);
+                (got < n).then(|| format!("{} {got} of {n}", t.name()))
+            })
+            .collect();
+        if (missing.is_empty() && now.queued == 0) || Instant::now() >= deadline {
+            return missing;
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
 pub(crate) fn wait_finished(
     events: &flume::Receiver<RecorderEvent>,
     timeout: Duration,
