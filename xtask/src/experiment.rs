@@ -291,13 +291,20 @@ fn own_binary(out: &Path, kubi: &Path) -> Result<PathBuf> {
 /// Run the experiment's stages in order; each skips or resumes what is already done.
 pub fn run(layout: &Layout, kubi: &Path, o: &Options) -> Result<()> {
     std::fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
+    let named = |v: &str| o.variants.is_empty() || o.variants.iter().any(|w| w == v);
+    let mut episodes = Vec::new();
+    if named("neck") {
+        episodes.push(format!("with neck {}", o.profile.episodes_neck));
+    }
+    if named("no_neck") {
+        episodes.push(format!("without {}", o.profile.episodes_no_neck));
+    }
     println!(
-        "experiment: profile {} ({}×{}, {} + {} episodes, {} training steps) into {}",
+        "experiment: profile {} ({}×{}, episodes: {}; {} training steps) into {}",
         o.profile.name,
         o.profile.width,
         o.profile.height,
-        o.profile.episodes_neck,
-        o.profile.episodes_no_neck,
+        episodes.join(", "),
         o.steps.unwrap_or(o.profile.steps),
         o.out.display()
     );
@@ -362,7 +369,7 @@ pub fn run(layout: &Layout, kubi: &Path, o: &Options) -> Result<()> {
         ("no_neck", 2, p.episodes_no_neck),
     ]
     .into_iter()
-    .filter(|(v, _, _)| o.variants.is_empty() || o.variants.iter().any(|w| w == v))
+    .filter(|(v, _, _)| named(v))
     .collect();
     if want(o, "collect") {
         let mut group = Vec::new();
