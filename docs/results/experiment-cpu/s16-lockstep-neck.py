@@ -1,0 +1,55 @@
+#!/usr/bin/env python3
+"""Session 16 (issue #12): the first with-neck model trained on a lockstep collection, by the
+experiment's cpu profile (`cargo xtask experiment --variants neck --steps 3000`), from the
+committed files beside this script:
+
+- s16-collect-neck-episodes.jsonl: the collection's 220 episode lines (outcome, sim and wall
+  seconds, frames, the expert's per-episode variation, the binary's version);
+- s16-lockstep-neck-trials.jsonl: its deterministic-mode trials on Table I's placements
+  (seeds 1001, 1002 × trials 0, 1; as many as ran), against cpu/neck's Table I
+  (s12-table1-neck-trials.jsonl) on the same placements.
+
+Run: python3 docs/results/experiment-cpu/s16-lockstep-neck.py
+"""
+
+import json
+import os
+import statistics
+from collections import Counter
+
+from trials import HERE, load, table1_cells
+
+
+def main():
+    with open(os.path.join(HERE, "s16-collect-neck-episodes.jsonl")) as f:
+        eps = [json.loads(l) for l in f if l.strip()]
+    ok = sum(e["outcome"] == "success" for e in eps)
+    ratio = statistics.median(e["wall_seconds"] / e["seconds"] for e in eps)
+    print(f"collection: {len(eps)} episodes, {ok} expert successes, all lockstep: "
+          f"{all(e['lockstep'] for e in eps)}; {sum(e['frames'] for e in eps)} frames; "
+          f"{sum(e['seconds'] for e in eps) / 60:.1f} min of sim time in "
+          f"{sum(e['wall_seconds'] for e in eps) / 60:.1f} min of episode wall time "
+          f"(median wall/sim {ratio:.2f}); out of view at rest: "
+          f"{sum(bool(e['out_of_view_at_rest']) for e in eps)}; per cell: "
+          f"{sorted(Counter(Counter(e['grid'] for e in eps).values()).items())} (episodes, cells)")
+    print(f"binaries: {dict(Counter(e['software'] for e in eps))}\n")
+
+    new = load("s16-lockstep-neck-trials.jsonl")
+    old = load("s12-table1-neck-trials.jsonl")
+    keys = sorted(new)
+    print(f"{len(new)} trials of the lockstep-trained model; every one has a cpu/neck twin: "
+          f"{all(k in old for k in keys)}\n")
+    print("| model | all | in view | out of view | wholly out | failures | model hash |")
+    print("|---|---|---|---|---|---|---|")
+    for name, ts in [("lockstep-trained (s16_lockstep_neck)", [new[k] for k in keys]),
+                     ("cpu/neck, same placements", [old[k] for k in keys if k in old])]:
+        c = table1_cells(ts)
+        print(f"| {name} | {c['all']} | {c['in_view']} | {c['out_of_view']} | {c['wholly_out']} | "
+              f"{c['failures']} | {c['models']} |")
+    diff = [(k, old[k]["class"], new[k]["class"]) for k in keys
+            if k in old and (old[k]["class"] == "success") != (new[k]["class"] == "success")]
+    print(f"\ntrials that differ (placement, cpu/neck, lockstep-trained): {diff}")
+
+
+if __name__ == "__main__":
+    main()
