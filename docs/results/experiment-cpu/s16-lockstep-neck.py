@@ -46,6 +46,9 @@ def main():
         c = table1_cells(ts)
         print(f"| {name} | {c['all']} | {c['in_view']} | {c['out_of_view']} | {c['wholly_out']} | "
               f"{c['failures']} | {c['models']} |")
+    p1 = [k for k in keys if k[1:] == (1001, 0)]
+    print(f"\npass 1 (seed 1001, trial 0): lockstep-trained {table1_cells([new[k] for k in p1])['all']}, "
+          f"cpu/neck {table1_cells([old[k] for k in p1 if k in old])['all']}")
     diff = [(k, old[k]["class"], new[k]["class"]) for k in keys
             if k in old and (old[k]["class"] == "success") != (new[k]["class"] == "success")]
     print(f"\ntrials that differ (placement, cpu/neck, lockstep-trained): {diff}")
