@@ -371,15 +371,19 @@ pub fn run(layout: &Layout, kubi: &Path, o: &Options) -> Result<()> {
     .into_iter()
     .filter(|(v, _, _)| named(v))
     .collect();
+    let model_dir = |v: &str| out.join("train").join(v).join("onnx");
+    let trained = |v: &str| model_dir(v).join("manifest.json").exists();
     if want(o, "collect") {
         let mut group = Vec::new();
         for &(v, seed, episodes) in &variants {
             // A variant whose model is trained needs no data: the collection is not
             // committed (gigabytes of frames), the model is, so a later session on another
             // machine goes on from the model.
-            let model = out.join("train").join(v).join("onnx/manifest.json");
-            if model.exists() {
-                println!("collect {v}: its model {} exists, skipped", model.display());
+            if trained(v) {
+                println!(
+                    "collect {v}: its model in {} exists, skipped",
+                    model_dir(v).display()
+                );
                 continue;
             }
             let mut cmd = Command::new(kubi);
@@ -419,12 +423,6 @@ pub fn run(layout: &Layout, kubi: &Path, o: &Options) -> Result<()> {
     }
     if want(o, "train") {
         let mut group = Vec::new();
-        let trained = |v: &str| {
-            out.join("train")
-                .join(v)
-                .join("onnx/manifest.json")
-                .exists()
-        };
         // The torch threads are shared among the trainings that run at once.
         let at_once = variants
             .iter()

@@ -83,14 +83,13 @@ impl FailureNotes {
 
     pub fn see(&mut self, line: &str) {
         let line = line.trim_end();
-        let keep = std::mem::take(&mut self.after_panic)
+        let message = std::mem::take(&mut self.after_panic);
+        let panic = line.starts_with("thread '") && line.contains("' panicked at ");
+        self.after_panic = panic;
+        let keep = message
+            || panic
             || (line.starts_with("test ") && line.ends_with(" FAILED"))
-            || line.starts_with("test result: FAILED")
-            || {
-                let panic = line.starts_with("thread '") && line.contains("' panicked at ");
-                self.after_panic = panic;
-                panic
-            };
+            || line.starts_with("test result: FAILED");
         if keep {
             if self.lines.len() < Self::MAX {
                 self.lines.push(line.to_owned());
