@@ -1,6 +1,8 @@
 //! The simulated head camera: two MuJoCo cameras rendered offscreen (EGL; Mesa llvmpipe on
 //! machines without a GPU).
 
+use std::mem::ManuallyDrop;
+use std::ops::{Deref, DerefMut};
 use std::sync::{Arc, Mutex};
 
 use kubi_protocol::camera::Intrinsics;
@@ -35,7 +37,7 @@ pub struct SimCamera {
     world: Arc<Mutex<SimWorld>>,
     data: MjData<Arc<MjModel>>,
     ids: Ids,
-    renderer: MjRenderer,
+    renderer: ReleasingRenderer,
     cfg: SimCameraConfig,
     start_ns: u64,
 }
@@ -70,7 +72,7 @@ impl SimCamera {
             world,
             data,
             ids,
-            renderer,
+            renderer: ReleasingRenderer(ManuallyDrop::new(renderer)),
             cfg,
             start_ns: sim.start_ns(),
         })
@@ -97,6 +99,69 @@ impl SimCamera {
             data: rgb.to_vec(),
         })
     }
+}
+
+/// An [`MjRenderer`] that, once dropped, releases its thread's EGL context.
+///
+/// mujoco-rs' renderer makes its context current before it frees its GL objects (right: MuJoCo's
+/// `mjr_freeContext` needs it) and then destroys the context and its pbuffer while they are still
+/// current. EGL defers destroying a current context until no thread has it current, and the
+/// camera thread then ends without releasing it, so every camera's context stayed: ~33 MB per
+/// camera on Mesa llvmpipe (`cargo run -p kubi-robot --example sim_lifecycle_rss`), which
+/// `kubi collect` and `kubi eval` make once per episode or trial. `eglReleaseThread` after the
+/// drop lets EGL finish the deferred destruction.
+#[derive(Debug)]
+struct ReleasingRenderer(ManuallyDrop<MjRenderer>);
+
+impl Deref for ReleasingRenderer {
+    type Target = MjRenderer;
+    fn deref(&self) -> &MjRenderer {
+        &self.0
+    }
+}
+
+impl DerefMut for ReleasingRenderer {
+    fn deref_mut(&mut self) -> &mut MjRenderer {
+        &mut self.0
+    }
+}
+
+impl Drop for ReleasingRenderer {
+    #[allow(unsafe_code)]
+    fn drop(&mut self) {
+        // SAFETY: the renderer is dropped exactly once, here, and never used after.
+        unsafe { ManuallyDrop::drop(&mut self.0) };
+        if !release_egl_thread() {
+            tracing::debug!("sim camera: no eglReleaseThread found; the context may stay");
+        }
+    }
+}
+
+/// `eglReleaseThread()` from the libEGL that glutin loaded (looked up, never loaded anew: with
+/// `RTLD_NOLOAD` a process that never opened libEGL does nothing here). Returns whether it ran.
+#[allow(unsafe_code)]
+fn release_egl_thread() -> bool {
+    // SAFETY: dlopen with RTLD_NOLOAD only returns a handle to a library already loaded (or
+    // null); the symbol, when found, is EGL 1.4's `EGLBoolean eglReleaseThread(void)`, called
+    // with no arguments on the thread whose state it releases. dlclose drops the reference
+    // dlopen took; the library stays loaded for glutin's own handle.
+    unsafe {
+        for name in [c"libEGL.so.1", c"libEGL.so"] {
+            let lib = libc::dlopen(name.as_ptr(), libc::RTLD_NOW | libc::RTLD_NOLOAD);
+            if lib.is_null() {
+                continue;
+            }
+            let sym = libc::dlsym(lib, c"eglReleaseThread".as_ptr());
+            let ran = !sym.is_null();
+            if ran {
+                let release: extern "C" fn() -> u32 = std::mem::transmute(sym);
+                release();
+            }
+            libc::dlclose(lib);
+            return ran;
+        }
+    }
+    false
 }
 
 impl StereoCamera for SimCamera {
