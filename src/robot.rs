@@ -11,9 +11,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use kubi_link::Link;
 use kubi_robot::agent::AgentCounters;
-use kubi_robot::config::{
-    ArmBackend, CameraBackend, GripperBackend, NeckBackend, RobotConfig, TimeSetting,
-};
+use kubi_robot::config::{RobotConfig, TimeSetting};
 use kubi_robot::sim::{SimRobot, SimSetup};
 
 use crate::Stop;
@@ -62,11 +60,7 @@ pub enum RobotAction {
 /// and what was found.
 pub fn check(path: &std::path::Path) -> Result<(RobotConfig, kubi_robot::drivers::CheckReport)> {
     let cfg = RobotConfig::from_file(path)?;
-    if matches!(cfg.arm, ArmBackend::Sim(_))
-        && matches!(cfg.neck, NeckBackend::Sim(_))
-        && matches!(cfg.gripper, GripperBackend::Sim(_))
-        && matches!(cfg.camera, CameraBackend::Sim(_))
-    {
+    if cfg.all_simulated() {
         bail!(
             "{} names no real device: add [arm] backend = \"ur\", [neck] backend = \"dynamixel\", [gripper] backend = \"robotiq\" or [camera] backend = \"uvc\" (docs/hardware.md)",
             path.display()
@@ -141,11 +135,7 @@ pub async fn run(
         Some(p) => RobotConfig::from_file(p)?,
         None => RobotConfig::default(),
     };
-    let real = !matches!(cfg.arm, ArmBackend::Sim(_))
-        || !matches!(cfg.neck, NeckBackend::Sim(_))
-        || !matches!(cfg.gripper, GripperBackend::Sim(_))
-        || !matches!(cfg.camera, CameraBackend::Sim(_));
-    if real {
+    if !cfg.all_simulated() {
         if a.sim || a.lockstep {
             bail!(
                 "the config names real devices ([arm]/[neck]/[gripper]/[camera] backend): run \

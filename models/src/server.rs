@@ -331,28 +331,33 @@ fn serve_loop(
                 None => break,
             }
         }
-        answer_batch(
-            &rt,
-            &mut pipeline,
-            std::mem::take(&mut batch),
-            &stats,
-            on_answer.as_ref(),
-            opts.inject,
-        );
+        let answers = Answers {
+            rt: &rt,
+            stats: &stats,
+            on_answer: on_answer.as_ref(),
+            inject: opts.inject,
+        };
+        answer_batch(&answers, &mut pipeline, std::mem::take(&mut batch));
     }
     // The queryable is undeclared when `server` drops here.
 }
 
 type Refusal = (ServeErrorKind, String);
 
+/// Where the worker's answers go, and what it counts and calls on the way.
+struct Answers<'a> {
+    rt: &'a tokio::runtime::Handle,
+    stats: &'a Arc<ServerStats>,
+    on_answer: Option<&'a AnswerHook>,
+    inject: Option<InjectedLatency>,
+}
+
 fn answer_batch(
-    rt: &tokio::runtime::Handle,
+    to: &Answers<'_>,
     pipeline: &mut Pipeline,
     queries: Vec<IncomingQuery<Observation, PolicyOutput>>,
-    stats: &Arc<ServerStats>,
-    on_answer: Option<&AnswerHook>,
-    inject: Option<InjectedLatency>,
 ) {
+    let stats = to.stats;
     let started = Instant::now();
     let queue_us: Vec<u32> = queries
         .iter()
@@ -425,7 +430,7 @@ fn answer_batch(
                 out.timings.preprocess_us = out.timings.preprocess_us.saturating_add(decode_us);
                 out
             });
-        reply(rt, query, result, queue_us, n, stats, on_answer, inject);
+        reply(to, query, result, queue_us, n);
     }
     tracing::trace!(
         us = started.elapsed().as_micros() as u64,
@@ -434,17 +439,19 @@ fn answer_batch(
     );
 }
 
-#[allow(clippy::too_many_arguments)]
 fn reply(
-    rt: &tokio::runtime::Handle,
+    to: &Answers<'_>,
     query: IncomingQuery<Observation, PolicyOutput>,
     result: Result<PolicyOutput, Refusal>,
     queue_us: u32,
     batch: usize,
-    stats: &Arc<ServerStats>,
-    on_answer: Option<&AnswerHook>,
-    inject: Option<InjectedLatency>,
 ) {
+    let Answers {
+        rt,
+        stats,
+        on_answer,
+        inject,
+    } = *to;
     let recv_ns = query.request.recv_ns;
     let sent = match result {
         Ok(mut out) => {

@@ -484,6 +484,22 @@ impl Default for RobotConfig {
 }
 
 impl RobotConfig {
+    /// Each device section (`[arm]`, `[gripper]`, `[neck]`, `[camera]`) with whether its
+    /// backend is the simulated one.
+    pub fn sections_simulated(&self) -> [(&'static str, bool); 4] {
+        [
+            ("[arm]", matches!(self.arm, ArmBackend::Sim(_))),
+            ("[gripper]", matches!(self.gripper, GripperBackend::Sim(_))),
+            ("[neck]", matches!(self.neck, NeckBackend::Sim(_))),
+            ("[camera]", matches!(self.camera, CameraBackend::Sim(_))),
+        ]
+    }
+
+    /// Whether every device is the simulated robot's (no real device named).
+    pub fn all_simulated(&self) -> bool {
+        self.sections_simulated().iter().all(|&(_, sim)| sim)
+    }
+
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
             path: path.display().to_string(),
@@ -731,6 +747,18 @@ mod tests {
             .map(|l| l.trim_start_matches("//!").trim_start())
             .collect::<Vec<_>>()
             .join("\n")
+    }
+
+    #[test]
+    fn a_config_is_all_simulated_until_one_section_names_a_real_device() {
+        let sim = RobotConfig::default();
+        assert!(sim.all_simulated());
+        let c = RobotConfig::from_toml("[camera]\nbackend = \"uvc\"\ndevice = \"/dev/video0\"\n")
+            .unwrap();
+        assert!(!c.all_simulated());
+        let sections = c.sections_simulated();
+        assert_eq!(sections[3], ("[camera]", false));
+        assert!(sections[..3].iter().all(|&(_, s)| s), "{sections:?}");
     }
 
     #[test]

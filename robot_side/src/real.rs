@@ -172,19 +172,12 @@ type Sections<'a> = (
 );
 
 fn hardware_sections(cfg: &RobotConfig) -> Result<Sections<'_>, RealError> {
-    let mut sim = Vec::new();
-    if matches!(cfg.arm, ArmBackend::Sim(_)) {
-        sim.push("[arm]");
-    }
-    if matches!(cfg.gripper, GripperBackend::Sim(_)) {
-        sim.push("[gripper]");
-    }
-    if matches!(cfg.neck, NeckBackend::Sim(_)) {
-        sim.push("[neck]");
-    }
-    if matches!(cfg.camera, CameraBackend::Sim(_)) {
-        sim.push("[camera]");
-    }
+    let sim: Vec<&str> = cfg
+        .sections_simulated()
+        .iter()
+        .filter(|&&(_, sim)| sim)
+        .map(|&(name, _)| name)
+        .collect();
     let (
         ArmBackend::Ur(arm),
         GripperBackend::Robotiq(gripper),
