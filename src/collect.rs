@@ -562,7 +562,8 @@ pub async fn run(
         let out_of_step = out_of_step.or_else(|| {
             (lockstep && !missing.is_empty()).then(|| {
                 format!(
-                    "the recorder did not receive everything sent within {RECORDER_SETTLE:?}                      (missing: {}): the file is not the whole episode",
+                    "the recorder did not receive everything sent within \
+                     {RECORDER_SETTLE:?} (missing: {}): the file is not the whole episode",
                     missing.join(", ")
                 )
             })
@@ -626,6 +627,7 @@ pub async fn run(
         }
         on_episode(&record);
         episodes.push(record);
+        crate::release_freed_memory();
     }
     let rec = recorder.finish().context("closing the recorder")?;
     operator_link.close().await?;

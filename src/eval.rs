@@ -721,6 +721,7 @@ pub async fn eval(
                 last_error,
             };
             report.trials.push(trial);
+            crate::release_freed_memory();
             let done = report.trials.len();
             let elapsed_s = t0.elapsed().as_secs_f64();
             let progress = Progress {

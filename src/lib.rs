@@ -47,6 +47,23 @@ impl Stop {
 }
 
 /// The software version written into recordings: this build's version and git commit.
+/// Give the memory freed so far back to the OS (glibc's `malloc_trim(0)`; nothing elsewhere).
+///
+/// `kubi collect` and `kubi eval` make a robot (control, camera and policy threads, a MuJoCo
+/// world, an EGL context) per episode or trial. glibc hands each new thread one of up to 8 ×
+/// cores malloc arenas, and what a finished robot freed stayed resident in them: `kubi eval`
+/// grew by ~33 MB per trial with nothing leaked (with `MALLOC_ARENA_MAX=2` it did not). So the
+/// harness trims after each robot (docs/design/lockstep-collection.md, "Memory").
+#[allow(unsafe_code)]
+pub fn release_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim takes no pointers and only walks the allocator's own free lists; it
+    // is thread-safe (it locks each arena in turn).
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}
+
 pub fn software_version() -> String {
     let hash = env!("KUBI_GIT_HASH");
     if hash.is_empty() {
