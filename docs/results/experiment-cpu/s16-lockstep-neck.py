@@ -12,27 +12,11 @@ committed files beside this script:
 Run: python3 docs/results/experiment-cpu/s16-lockstep-neck.py
 """
 
-import json
-import os
-import statistics
-from collections import Counter
-
-from trials import HERE, load, table1_cells
+from trials import collection, load, table1_cells
 
 
 def main():
-    with open(os.path.join(HERE, "s16-collect-neck-episodes.jsonl")) as f:
-        eps = [json.loads(l) for l in f if l.strip()]
-    ok = sum(e["outcome"] == "success" for e in eps)
-    ratio = statistics.median(e["wall_seconds"] / e["seconds"] for e in eps)
-    print(f"collection: {len(eps)} episodes, {ok} expert successes, all lockstep: "
-          f"{all(e['lockstep'] for e in eps)}; {sum(e['frames'] for e in eps)} frames; "
-          f"{sum(e['seconds'] for e in eps) / 60:.1f} min of sim time in "
-          f"{sum(e['wall_seconds'] for e in eps) / 60:.1f} min of episode wall time "
-          f"(median wall/sim {ratio:.2f}); out of view at rest: "
-          f"{sum(bool(e['out_of_view_at_rest']) for e in eps)}; per cell: "
-          f"{sorted(Counter(Counter(e['grid'] for e in eps).values()).items())} (episodes, cells)")
-    print(f"binaries: {dict(Counter(e['software'] for e in eps))}\n")
+    collection("s16-collect-neck-episodes.jsonl")
 
     new = load("s16-lockstep-neck-trials.jsonl")
     old = load("s12-table1-neck-trials.jsonl")

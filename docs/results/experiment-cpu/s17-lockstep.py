@@ -19,22 +19,7 @@ import os
 import statistics
 from collections import Counter
 
-from trials import HERE, load, table1_cells
-
-
-def collection(name):
-    with open(os.path.join(HERE, name)) as f:
-        eps = [json.loads(l) for l in f if l.strip()]
-    ok = sum(e["outcome"] == "success" for e in eps)
-    ratio = statistics.median(e["wall_seconds"] / e["seconds"] for e in eps)
-    print(f"{name}: {len(eps)} episodes, {ok} expert successes, all lockstep: "
-          f"{all(e['lockstep'] for e in eps)}, no neck: {all(e['no_neck'] for e in eps)}; "
-          f"{sum(e['frames'] for e in eps)} frames; "
-          f"{sum(e['seconds'] for e in eps) / 60:.1f} min of sim time in "
-          f"{sum(e['wall_seconds'] for e in eps) / 60:.1f} min of episode wall time "
-          f"(median wall/sim {ratio:.2f}); wholly out of view at rest (left out of training): "
-          f"{sum(bool(e['out_of_view_at_rest']) for e in eps)}; "
-          f"binaries: {dict(Counter(e['software'] for e in eps))}\n")
+from trials import HERE, collection, load, table1_cells
 
 
 def compare(label, new_file, old_label, old_file):

@@ -4,6 +4,8 @@ counting successes."""
 
 import json
 import os
+import statistics
+from collections import Counter
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -45,3 +47,20 @@ def table1_cells(ts):
         "failures": ", ".join(f"{v} {k}" for k, v in sorted(fails.items())) or "—",
         "models": ",".join(sorted({t["policy_hash"][:12] for t in ts})),
     }
+
+
+def collection(name):
+    """Print a collection's episode lines (`kubi collect --resume`'s episodes.jsonl) in one paragraph."""
+    with open(os.path.join(HERE, name)) as f:
+        eps = [json.loads(l) for l in f if l.strip()]
+    ok = sum(e["outcome"] == "success" for e in eps)
+    ratio = statistics.median(e["wall_seconds"] / e["seconds"] for e in eps)
+    print(f"{name}: {len(eps)} episodes, {ok} expert successes, all lockstep: "
+          f"{all(e['lockstep'] for e in eps)}, no neck: {all(e['no_neck'] for e in eps)}; "
+          f"{sum(e['frames'] for e in eps)} frames; "
+          f"{sum(e['seconds'] for e in eps) / 60:.1f} min of sim time in "
+          f"{sum(e['wall_seconds'] for e in eps) / 60:.1f} min of episode wall time "
+          f"(median wall/sim {ratio:.2f}); wholly out of view at rest: "
+          f"{sum(bool(e['out_of_view_at_rest']) for e in eps)}"
+          f"{' (left out of the no-neck training)' if all(e['no_neck'] for e in eps) else ''}; "
+          f"binaries: {dict(Counter(e['software'] for e in eps))}\n")
