@@ -4,7 +4,8 @@
 //! this test's alone.
 //!
 //! Until session 17 every camera's EGL context stayed (destroyed while current, never released):
-//! ~33 MB per camera on Mesa llvmpipe, 4.9 GB after 166 collected episodes. Numbers:
+//! 28.9 MB per camera on Mesa llvmpipe (this test, before the fix), 4.9 GB after 166 collected
+//! episodes. Numbers:
 //! `cargo test -p kubi-robot --test sim_camera_memory -- --nocapture`.
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
@@ -54,7 +55,7 @@ fn a_dropped_sim_camera_gives_its_memory_back() {
     }
     let per = (rss_mb() - before) / N as f64;
     println!("{per:.2} MB kept per camera (from {before:.1} MB)");
-    // Measured: ~1–4 MB per camera with the context released (allocator steps), 33 MB without.
+    // Measured by this test: 0.76 MB per camera with the context released, 28.9 MB without.
     assert!(
         per < 10.0,
         "each simulated camera kept {per:.1} MB after it was dropped"

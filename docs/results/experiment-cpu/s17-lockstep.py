@@ -45,10 +45,10 @@ def compare(label, new_file, old_label, old_file):
     print(f"  binaries: {dict(Counter(new[k]['software'] for k in keys))}\n")
 
 
-def gaze_by_outcome(trials_file, gaze_file, far=range(32, 40)):
+def gaze_by_outcome(trials_file, gaze_file, twin_file, far=range(32, 40)):
     """The median, over trials, of each trial's median left-eye gaze error in the later half of
     its lines (the head has turned by then), by where the trial is and how it ended."""
-    classes = load(trials_file)
+    classes, twins = load(trials_file), load(twin_file)
     per = {}
     with gzip.open(os.path.join(HERE, gaze_file), "rt") as f:
         for line in f:
@@ -64,9 +64,9 @@ def gaze_by_outcome(trials_file, gaze_file, far=range(32, 40)):
                        ("elsewhere, succeeded", lambda k: k[0] not in far and classes[k]["class"] == "success")]:
         v = [e for k, e in late.items() if pick(k)]
         print(f"  {name}: {len(v)} trials, median {statistics.median(v):.2f} px" if v else f"  {name}: none")
-    fails = [(k, t["class"], round(t["min_tool_apple_m"], 3)) for k, t in sorted(classes.items())
-             if t["class"] != "success"]
-    print(f"  failures (placement, class, closest tool-apple m): {fails}\n")
+    fails = [(k, t["class"], round(t["min_tool_apple_m"], 3), round(twins[k]["min_tool_apple_m"], 3))
+             for k, t in sorted(classes.items()) if t["class"] != "success"]
+    print(f"  failures (placement, class, closest tool-apple m, the {twin_file} twin's): {fails}\n")
 
 
 def main():
@@ -74,7 +74,8 @@ def main():
     collection("s17-collect-no-neck-episodes.jsonl")
     compare("s16_lockstep_neck", "s16-lockstep-neck-trials.jsonl",
             "cpu/neck", "s12-table1-neck-trials.jsonl")
-    gaze_by_outcome("s16-lockstep-neck-trials.jsonl", "s16-lockstep-neck-gaze.jsonl.gz")
+    gaze_by_outcome("s16-lockstep-neck-trials.jsonl", "s16-lockstep-neck-gaze.jsonl.gz",
+                    "s12-table1-neck-trials.jsonl")
     if os.path.exists(os.path.join(HERE, "s17-lockstep-no-neck-trials.jsonl")):
         compare("s17_lockstep_no_neck", "s17-lockstep-no-neck-trials.jsonl",
                 "cpu/no_neck", "s10-table1-no-neck-trials.jsonl")

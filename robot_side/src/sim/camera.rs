@@ -106,8 +106,8 @@ impl SimCamera {
 /// mujoco-rs' renderer makes its context current before it frees its GL objects (right: MuJoCo's
 /// `mjr_freeContext` needs it) and then destroys the context and its pbuffer while they are still
 /// current. EGL defers destroying a current context until no thread has it current, and the
-/// camera thread then ends without releasing it, so every camera's context stayed: ~33 MB per
-/// camera on Mesa llvmpipe (`cargo run -p kubi-robot --example sim_lifecycle_rss`), which
+/// camera thread then ends without releasing it, so every camera's context stayed: 28.9 MB per
+/// camera on Mesa llvmpipe (`robot_side/tests/sim_camera_memory.rs`, 0.76 MB with this), which
 /// `kubi collect` and `kubi eval` make once per episode or trial. `eglReleaseThread` after the
 /// drop lets EGL finish the deferred destruction.
 #[derive(Debug)]
