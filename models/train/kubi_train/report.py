@@ -10,6 +10,8 @@ eccentricity, the failure classes and the training curves, from what the stages 
 - ``eval/<row>/<mode>/gaze.jsonl`` (optional): per policy reply, ``ecc_deg`` (the apple's angle
   off the optical axis at capture) and ``err_px`` (predicted against true gaze, left eye);
 - ``train/<variant>/metrics.json``: the trainer's log (loss per logged step) and test metrics;
+- ``collect/<variant>/episodes.jsonl`` (optional): each collected episode's seed, outcome, frames,
+  sim and wall seconds;
 - ``stages.json`` (optional): what produced each stage (command, seeds, versions, wall time).
 
 and writes ``DIR/report.md``, ``DIR/report.json``, ``DIR/fig5_heatmaps.png``,
@@ -186,7 +188,19 @@ def plot(series: list[tuple[str, np.ndarray, np.ndarray, str]], path: Path, titl
 COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf", "#7f7f7f"]
 
 
+def in_image(s: dict) -> bool:
+    """The apple's true gaze point (left eye) lies inside the image. Lines without the image
+    size or the true point are kept (older files)."""
+    t, w, h = s.get("true_left"), s.get("width"), s.get("height")
+    if t is None or w is None or h is None:
+        return True
+    return 0.0 <= t[0] < w and 0.0 <= t[1] < h
+
+
 def gaze_by_eccentricity(samples: list[dict], bins: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Median error per eccentricity bin over the lines whose apple is inside the image (an
+    apple the camera does not see has no gaze to predict; those lines are counted apart)."""
+    samples = [s for s in samples if in_image(s)]
     ecc = np.array([s["ecc_deg"] for s in samples], dtype=float)
     err = np.array([s["err_px"] for s in samples], dtype=float)
     centres, med, count = [], [], []
@@ -196,6 +210,30 @@ def gaze_by_eccentricity(samples: list[dict], bins: np.ndarray) -> tuple[np.ndar
         med.append(float(np.median(err[sel])) if sel.any() else float("nan"))
         count.append(int(sel.sum()))
     return np.array(centres), np.array(med), np.array(count)
+
+
+def collection_summary(episodes: list[dict]) -> dict:
+    """A collection's own account (``DIR/collect/<v>/episodes.jsonl``, one line per recorded
+    episode): stages.json times only the run of a stage, and a collection resumed by a later
+    run shows there as the seconds that run took."""
+    # One line per index (the last, should a resumed run have written one twice).
+    episodes = list({e.get("index", i): e for i, e in enumerate(episodes)}.values())
+
+    def total(key: str) -> float:
+        return round(sum(float(e.get(key) or 0.0) for e in episodes), 1)
+
+    return {
+        "episodes": len(episodes),
+        "expert_successes": sum(e.get("outcome") == "success" for e in episodes),
+        "frames": sum(int(e.get("frames") or 0) for e in episodes),
+        "sim_s": total("seconds"),
+        "episode_wall_s": total("wall_seconds"),
+        "wholly_out_of_view_at_rest": sum(bool(e.get("out_of_view_at_rest")) for e in episodes),
+        "lockstep": sorted({str(e.get("lockstep")) for e in episodes}),
+        "seeds": sorted({e.get("seed") for e in episodes if e.get("seed") is not None}),
+        "software": {v: sum(e.get("software") == v for e in episodes)
+                     for v in sorted({str(e.get("software")) for e in episodes})},
+    }
 
 
 def build(exp: Path) -> dict:
@@ -214,7 +252,12 @@ def build(exp: Path) -> dict:
             g = read_jsonl(exp / "eval" / row / mode / "gaze.jsonl")
             if g:
                 c, med, n = gaze_by_eccentricity(g, np.arange(0, 65, 5.0))
-                report["gaze"][f"{row}/{mode}"] = {"ecc_deg": c.tolist(), "median_err_px": med.tolist(), "n": n.tolist()}
+                report["gaze"][f"{row}/{mode}"] = {"ecc_deg": c.tolist(), "median_err_px": med.tolist(), "n": n.tolist(),
+                                                   "outside_image": sum(not in_image(x) for x in g)}
+    for variant in ("neck", "no_neck"):
+        eps = read_jsonl(exp / "collect" / variant / "episodes.jsonl")
+        if eps:
+            report.setdefault("collection", {})[variant] = collection_summary(eps)
     for variant in ("neck", "no_neck"):
         mf = exp / "train" / variant / "metrics.json"
         if mf.exists():
@@ -276,6 +319,11 @@ def write(exp: Path) -> Path:
             lines.append(f"| {k} | " + " | ".join("–" if not math.isfinite(v) else f"{v:.1f} ({n})"
                                                  for v, n in zip(g["median_err_px"], g["n"])) + " |")
         lines.append("")
+        lines.append("Median error (px, left eye) per 5° bin of the apple's angle off the optical axis at "
+                     "capture, with the number of policy replies in brackets; replies whose apple lay outside "
+                     "the image are left out (" + "; ".join(f"{k}: {g['outside_image']}" for k, g in rep["gaze"].items())
+                     + ").")
+        lines.append("")
     if rep["training"]:
         series = []
         i = 0
@@ -293,6 +341,15 @@ def write(exp: Path) -> Path:
         for variant, tr in rep["training"].items():
             test = ", ".join(f"{k} {v:.4g}" for k, v in tr["test"].items())
             lines.append(f"| {variant} | {tr['steps']} | {tr['train_seconds']} | {test} |")
+        lines.append("")
+    if rep.get("collection"):
+        lines += ["## Collections (the scripted expert)", "",
+                  "| variant | episodes | expert successes | frames | sim min | episode wall min | wholly out of view at rest | seeds | lockstep |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for variant, c in rep["collection"].items():
+            lines.append(f"| {variant} | {c['episodes']} | {c['expert_successes']} | {c['frames']} | "
+                         f"{c['sim_s'] / 60:.1f} | {c['episode_wall_s'] / 60:.1f} | {c['wholly_out_of_view_at_rest']} | "
+                         f"{', '.join(map(str, c['seeds']))} | {', '.join(c['lockstep'])} |")
         lines.append("")
     if "stages" in rep:
         lines += ["## Stages", "", "| stage | wall s | command |", "|---|---|---|"]

@@ -599,8 +599,30 @@ class Report(unittest.TestCase):
             with open(f"{d}/train/neck/metrics.json", "w") as f:
                 json.dump({"args": {"steps": 2}, "train_seconds": 1.0, "test": {"act_loss": 0.5},
                            "log": [{"step": 1, "act": 2.0}, {"step": 2, "act": 1.0}]}, f)
+            # Two policy replies: one with the apple in the image, one with it below the image
+            # (not a gaze the net could see: left out of Fig. 6 and counted apart).
+            with open(f"{d}/eval/neck/deterministic/gaze.jsonl", "w") as f:
+                for true_y, err in ((100.0, 1.5), (300.0, 120.0)):
+                    f.write(json.dumps({"width": 448, "height": 252, "true_left": [200.0, true_y],
+                                        "ecc_deg": 31.0, "err_px": err}) + "\n")
+            os.makedirs(f"{d}/collect/neck")
+            with open(f"{d}/collect/neck/episodes.jsonl", "w") as f:
+                for i, outcome in enumerate(("success", "success", "failure")):
+                    f.write(json.dumps({"index": i, "seed": 1, "outcome": outcome, "frames": 10, "seconds": 2.0,
+                                        "wall_seconds": 4.0, "out_of_view_at_rest": i == 0, "lockstep": True,
+                                        "software": "kubi test"}) + "\n")
+                f.write(json.dumps({"index": 2, "seed": 1, "outcome": "success", "frames": 12, "seconds": 2.5,
+                                    "wall_seconds": 5.0, "out_of_view_at_rest": False, "lockstep": True,
+                                    "software": "kubi test"}) + "\n")
             out = report.write(__import__("pathlib").Path(d))
             rep = json.loads(open(f"{d}/report.json").read())
+            gaze = rep["gaze"]["neck/deterministic"]
+            self.assertEqual(gaze["outside_image"], 1)
+            self.assertEqual(sum(gaze["n"]), 1)
+            self.assertIn(1.5, gaze["median_err_px"])
+            col = rep["collection"]["neck"]
+            self.assertEqual((col["episodes"], col["expert_successes"], col["frames"]), (3, 3, 32))
+            self.assertEqual((col["episode_wall_s"], col["wholly_out_of_view_at_rest"]), (13.0, 1))
             self.assertEqual(rep["table"]["neck/deterministic"]["total"], [3, 4])
             self.assertEqual(rep["table"]["neck/deterministic"]["out_of_view"], [2, 2])
             self.assertEqual(rep["table"]["no_neck/deterministic"]["in_view"], [1, 2])
@@ -608,7 +630,8 @@ class Report(unittest.TestCase):
             self.assertEqual(rep["heatmaps"]["neck/deterministic"]["1,1"], [0, 1])
             text = out.read_text()
             self.assertIn("| with neck | deterministic | 3/4 (75.0 %)", text)
-            for png in ("fig5_heatmaps.png", "training_curves.png"):
+            self.assertIn("| neck | 3 | 3 | 32 |", text)
+            for png in ("fig5_heatmaps.png", "training_curves.png", "fig6_gaze_error.png"):
                 self.assertGreater(os.path.getsize(f"{d}/{png}"), 1000, png)
 
 
