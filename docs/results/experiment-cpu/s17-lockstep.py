@@ -17,32 +17,8 @@ import gzip
 import json
 import os
 import statistics
-from collections import Counter
 
-from trials import HERE, collection, load, table1_cells
-
-
-def compare(label, new_file, old_label, old_file):
-    new, old = load(new_file), load(old_file)
-    keys = sorted(new)
-    print(f"{label}: {len(new)} trials; every one has a {old_label} twin: "
-          f"{all(k in old for k in keys)}")
-    print("| model | all | in view | out of view | wholly out | failures | model hash |")
-    print("|---|---|---|---|---|---|---|")
-    for name, ts in [(label, [new[k] for k in keys]),
-                     (f"{old_label}, same placements", [old[k] for k in keys if k in old])]:
-        c = table1_cells(ts)
-        print(f"| {name} | {c['all']} | {c['in_view']} | {c['out_of_view']} | {c['wholly_out']} | "
-              f"{c['failures']} | {c['models']} |")
-    for seed, trial in [(1001, 0), (1001, 1), (1002, 0), (1002, 1)]:
-        p = [k for k in keys if k[1:] == (seed, trial)]
-        if p:
-            print(f"  pass seed {seed} trial {trial}: {table1_cells([new[k] for k in p])['all']} "
-                  f"({old_label}: {table1_cells([old[k] for k in p if k in old])['all']})")
-    diff = [(k, old[k]["class"], new[k]["class"]) for k in keys
-            if k in old and (old[k]["class"] == "success") != (new[k]["class"] == "success")]
-    print(f"  trials that differ (placement, {old_label}, {label}): {diff}")
-    print(f"  binaries: {dict(Counter(new[k]['software'] for k in keys))}\n")
+from trials import HERE, collection, compare, load, table1_cells
 
 
 def gaze_by_outcome(trials_file, gaze_file, twin_file, far=range(32, 40)):

@@ -1,4 +1,5 @@
-"""Shared by the session scripts beside it (s14-table1-k6.py, s15-deployed.py): reading a
+"""Shared by the session scripts beside it (s14-table1-k6.py, s15-deployed.py, s17-lockstep.py,
+s18-lockstep-6000.py): reading a
 committed per-trial file (one JSON line per `kubi eval` trial, docs/evaluation.md) and
 counting successes."""
 
@@ -64,3 +65,26 @@ def collection(name):
           f"{sum(bool(e['out_of_view_at_rest']) for e in eps)}"
           f"{' (left out of the no-neck training)' if all(e['no_neck'] for e in eps) else ''}; "
           f"binaries: {dict(Counter(e['software'] for e in eps))}\n")
+
+
+def compare(label, new_file, old_label, old_file):
+    new, old = load(new_file), load(old_file)
+    keys = sorted(new)
+    print(f"{label}: {len(new)} trials; every one has a {old_label} twin: "
+          f"{all(k in old for k in keys)}")
+    print("| model | all | in view | out of view | wholly out | failures | model hash |")
+    print("|---|---|---|---|---|---|---|")
+    for name, ts in [(label, [new[k] for k in keys]),
+                     (f"{old_label}, same placements", [old[k] for k in keys if k in old])]:
+        c = table1_cells(ts)
+        print(f"| {name} | {c['all']} | {c['in_view']} | {c['out_of_view']} | {c['wholly_out']} | "
+              f"{c['failures']} | {c['models']} |")
+    for seed, trial in [(1001, 0), (1001, 1), (1002, 0), (1002, 1)]:
+        p = [k for k in keys if k[1:] == (seed, trial)]
+        if p:
+            print(f"  pass seed {seed} trial {trial}: {table1_cells([new[k] for k in p])['all']} "
+                  f"({old_label}: {table1_cells([old[k] for k in p if k in old])['all']})")
+    diff = [(k, old[k]["class"], new[k]["class"]) for k in keys
+            if k in old and (old[k]["class"] == "success") != (new[k]["class"] == "success")]
+    print(f"  trials that differ (placement, {old_label}, {label}): {diff}")
+    print(f"  binaries: {dict(Counter(new[k]['software'] for k in keys))}\n")
