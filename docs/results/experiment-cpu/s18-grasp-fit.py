@@ -9,22 +9,18 @@ compared with the demonstration. One JSON line per cell: the mean predicted-minu
 tool position (cm, world frame) from each of the three starts, and the mean distance.
 
     models/train/.venv/bin/python docs/results/experiment-cpu/s18-grasp-fit.py MODEL_DIR \
-        out/exp16/collect/neck 0,1,2,3,32,33,34,35,36,37,38,39,12,20,27 [predicted|recorded]
+        out/exp16/collect/neck $(seq -s, 0 43) [predicted|recorded] > LINES.jsonl
 
 With ``recorded`` ACT gets the demonstration's gaze labels (crops and state) instead of the gaze
-nets' prediction. MODEL_DIR holds the ONNX graphs and manifest.json. It is open loop: no success rate; it separates
+nets' prediction. MODEL_DIR holds the ONNX graphs and manifest.json. ``s18-grasp-fit.py summary
+FILE…`` prints the medians over cells that docs/experiment.md quotes (plain python3). It is open
+loop: no success rate; it separates
 "ACT did not fit the grasp" from "it did and the closed loop drifts".
 """
 import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "models/train"))
-from kubi_train import data as D  # noqa: E402
-from kubi_train import pipeline  # noqa: E402
-from kubi_train.recording import RecordingDataset  # noqa: E402
 
 BACK = (30, 15, 0)
 
@@ -42,17 +38,14 @@ def model_hash(model: Path) -> str:
     return h.hexdigest()
 
 
-def act_at_gaze(p, left, right, arm, neck, gaze) -> np.ndarray:
-    """ACT's chunk with the crops and the state's gaze at ``gaze`` (the demonstration's label)
-    instead of the gaze nets' prediction: ACT's own fit, without the gaze error."""
-    gaze = np.asarray(gaze, np.float32)
-    parts = [np.asarray(arm, np.float32), gaze] + ([np.asarray(neck, np.float32)] if neck is not None else [])
-    fov_l, _ = pipeline.geometry.foveal_crop(left, float(gaze[0]), float(gaze[1]), p.crop)
-    fov_r, _ = pipeline.geometry.foveal_crop(right, float(gaze[2]), float(gaze[3]), p.crop)
-    return p.run("act", fov_l[None], fov_r[None], np.concatenate(parts)[None])[0]
-
-
 def main(model: str, collection: str, cells: str, gaze_source: str = "predicted") -> None:
+    import numpy as np
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "models/train"))
+    from kubi_train import data as D
+    from kubi_train import pipeline
+    from kubi_train.recording import RecordingDataset
+
     eps = [json.loads(line) for line in open(Path(collection) / "episodes.jsonl")]
     p = pipeline.OrtPipeline(model)
     sha = model_hash(Path(model))
@@ -74,10 +67,8 @@ def main(model: str, collection: str, cells: str, gaze_source: str = "predicted"
                 t = max(tc - back, 0)
                 left, right = np.asarray(ep.left[t]), np.asarray(ep.right[t])
                 neck = ep.neck[t] if "neck" in p.manifest["graphs"] else None
-                if gaze_source == "recorded":
-                    chunk = act_at_gaze(p, left, right, ep.ee_pose[t], neck, ep.gaze[t])
-                else:
-                    chunk = p.infer(left, right, ep.ee_pose[t], neck)["arm_chunk"]
+                gaze = ep.gaze[t] if gaze_source == "recorded" else None
+                chunk = p.infer(left, right, ep.ee_pose[t], neck, gaze)["arm_chunk"]
                 lab, _ = D.arm_chunk(ep, t)
                 row.append(chunk[tc - t, :3] - lab[tc - t, :3])
             offs.append(row)
@@ -90,5 +81,21 @@ def main(model: str, collection: str, cells: str, gaze_source: str = "predicted"
         }), flush=True)
 
 
+def summary(files: list[str]) -> None:
+    """The medians over cells of the mean distance (cm) quoted in docs/experiment.md, session 18."""
+    import statistics
+
+    far = set(range(32, 40))
+    for f in files:
+        rows = [json.loads(line) for line in open(f)]
+        for name, sel in (("all cells", rows), ("far rows (32-39)", [r for r in rows if r["grid"] in far])):
+            med = [statistics.median(r["mean_distance_cm"][j] for r in sel) for j in range(len(BACK))]
+            print(f"{Path(f).name}: {name} ({len(sel)}): median distance at the closing frame from "
+                  + ", ".join(f"{b} frames before {m:.2f} cm" for b, m in zip(BACK, med)))
+
+
 if __name__ == "__main__":
-    main(*sys.argv[1:5])
+    if sys.argv[1:2] == ["summary"]:
+        summary(sys.argv[2:])
+    else:
+        main(*sys.argv[1:5])

@@ -66,9 +66,16 @@ class OrtPipeline:
         gx, gy = geometry.eq1_2(i, j, float(xy[0]), float(xy[1]), w, h, c)
         return {"logits": logits, "patch": k, "crop_origin": [x0, y0], "fine_xy": xy, "gaze": [gx, gy]}
 
-    def infer(self, left: np.ndarray, right: np.ndarray, arm: np.ndarray, neck: np.ndarray | None) -> dict:
+    def infer(self, left: np.ndarray, right: np.ndarray, arm: np.ndarray, neck: np.ndarray | None,
+              gaze: np.ndarray | None = None) -> dict:
+        """The whole pipeline on one observation. ``gaze`` (left x, y, right x, y px), when given,
+        replaces the gaze nets' prediction in the crops, ACT's state and the neck's input (a
+        diagnosis: ACT without the gaze error); ``eyes`` still holds what the gaze nets saw."""
         eyes = {"left": self.gaze_eye(left), "right": self.gaze_eye(right)}
-        gaze = np.asarray(eyes["left"]["gaze"] + eyes["right"]["gaze"], dtype=np.float32)
+        if gaze is None:
+            gaze = np.asarray(eyes["left"]["gaze"] + eyes["right"]["gaze"], dtype=np.float32)
+        else:
+            gaze = np.asarray(gaze, dtype=np.float32)
         with_neck = "neck" in self.manifest["graphs"]
         parts = [np.asarray(arm, np.float32), gaze] + ([np.asarray(neck, np.float32)] if with_neck else [])
         state = np.concatenate(parts)

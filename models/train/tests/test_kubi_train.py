@@ -263,6 +263,12 @@ class NeckGaze(unittest.TestCase):
             left, right = pipeline.test_image(160, 120, 0), pipeline.test_image(160, 120, 1)
             r = p.infer(left, right, np.zeros(10, np.float32), np.zeros(2, np.float32))
             self.assertEqual(r["neck_chunk"].shape, (10, 2))
+            # A given gaze replaces the prediction in ACT's state and the neck's input.
+            given = np.array([20.0, 20.0, 25.0, 20.0], np.float32)
+            g = p.infer(left, right, np.zeros(10, np.float32), np.zeros(2, np.float32), given)
+            np.testing.assert_array_equal(g["state"][10:14], given)
+            self.assertFalse(np.allclose(g["gaze"], r["gaze"]))
+            self.assertFalse(np.allclose(g["neck_chunk"], r["neck_chunk"]))
         l, r_ = torch.zeros(1, 120, 160, 3, dtype=torch.uint8), torch.zeros(1, 120, 160, 3, dtype=torch.uint8)
         with torch.no_grad():
             a = n.neck(l, r_, torch.tensor([[20.0, 20.0, 25.0, 20.0]]))
