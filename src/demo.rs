@@ -5,7 +5,8 @@
 //! operator saw are written as PNGs.
 //!
 //! `--policy` is the second act: the robot alone under a learned with-neck model (by default
-//! the committed cpu-profile model, `models/trained/cpu/neck`), served in the same process, in
+//! the committed cpu-profile model of the experiment's own recipe,
+//! `models/trained/cpu/s18_lockstep_neck_6000`), served in the same process, in
 //! the deterministic (lockstep) mode of `kubi eval`: it turns its head to the apple, picks it
 //! and places it; the outcome and the failure class come from the simulator's ground truth, and
 //! the robot's left-eye frames are written as JPEGs.
@@ -27,8 +28,8 @@ use kubi_robot_model::scene::{self, GridPosition, PlateCheck};
 #[derive(Debug, Clone, clap::Args)]
 pub struct DemoArgs {
     /// Grid position of the apple (0..44; 0–3 start wholly out of view at the neck's rest pose,
-    /// 4–7 partly). Default: 2; with --policy, 6 (the committed model does not find an apple
-    /// wholly out of view yet: docs/experiment.md, session 8).
+    /// 4–7 partly). Default: 2, in both acts (the committed with-neck model picks the apple at
+    /// the centre of every cell 0–3: docs/experiment.md, session 19).
     #[arg(long)]
     pub position: Option<usize>,
     /// Keep the neck at rest (the paper's no-neck baseline).
@@ -62,7 +63,11 @@ pub struct DemoArgs {
     #[arg(long)]
     pub policy: bool,
     /// The model directory for `--policy` (manifest + ONNX graphs).
-    #[arg(long, value_name = "DIR", default_value = "models/trained/cpu/neck")]
+    #[arg(
+        long,
+        value_name = "DIR",
+        default_value = "models/trained/cpu/s18_lockstep_neck_6000"
+    )]
     pub models: PathBuf,
     /// Seconds of simulated policy control for `--policy`.
     #[arg(long, default_value_t = 30.0)]
@@ -71,8 +76,9 @@ pub struct DemoArgs {
 
 /// The teleoperation act's default apple: wholly out of view at rest.
 pub const DEMO_POSITION: usize = 2;
-/// The policy act's default apple: partly out of view at rest (the committed model's case).
-pub const POLICY_DEMO_POSITION: usize = 6;
+/// The policy act's default apple: the same cell, wholly out of view at rest (the committed
+/// with-neck model turns its head to it).
+pub const POLICY_DEMO_POSITION: usize = DEMO_POSITION;
 
 impl DemoArgs {
     /// The grid position this demo uses (`--position`, or the act's default).

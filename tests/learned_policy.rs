@@ -1,5 +1,5 @@
 //! The regression test of the whole learned stack (issue #12): the committed cpu-profile
-//! with-neck model (`models/trained/cpu/neck`), served in this process through the real ONNX
+//! with-neck model (`models/trained/cpu/s18_lockstep_neck_6000`), served in this process through the real ONNX
 //! Runtime, drives the real MuJoCo robot in the deterministic (lockstep) mode of `kubi eval` on
 //! four fixed placements: two **wholly** out of view at the neck's rest pose (grid 0 and 3, the
 //! nearest row: neither eye shows any of the apple), one partly (grid 7) and one in view (grid
@@ -8,9 +8,10 @@
 //! to preprocessing, geometry, crops, the ensemble, the IK or the executor that breaks the
 //! learned policy fails here. Deterministic: the same commit gives the same outcomes.
 //!
-//! The committed model (session 12: session 10's gaze and neck nets beside an ACT trained on
-//! demonstrations that start at rest; docs/experiment.md) succeeds on all four, as session 10's
-//! did. About a minute and a half on two cores.
+//! The model is the experiment's cpu-profile recipe alone (`cargo xtask experiment`, 6000 steps
+//! on a lockstep collection; 174/176 in Table I, docs/experiment.md, session 18). It succeeds on
+//! all four (session 19, as the assembled `cpu/neck` of sessions 12–18 did). About a minute and
+//! a half on two cores.
 
 use std::path::PathBuf;
 
@@ -18,7 +19,7 @@ use kubi::Stop;
 use kubi::eval::EvalArgs;
 
 fn models() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/trained/cpu/neck")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/trained/cpu/s18_lockstep_neck_6000")
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -39,6 +39,14 @@ PAPER = {
     "neck": {"total": (164, 176), "in_view": (143, 152), "out_of_view": (21, 24)},
     "no_neck": {"total": (135, 176), "in_view": (132, 152), "out_of_view": (3, 24)},
 }
+#: Issue #12's targets on the 176 trials: (row, measure, "min" or "max", fraction).
+TARGETS = (
+    ("neck", "total", "min", 0.95),
+    ("neck", "out_of_view", "min", 0.90),
+    ("no_neck", "in_view", "min", 0.85),
+    ("no_neck", "out_of_view", "max", 0.25),
+)
+MEASURE = {"total": "total", "in_view": "in view", "out_of_view": "out of view"}
 CLASSES = ("success", "safety_hold", "never_reached", "grasp_missed", "dropped", "off_plate", "timeout")
 
 
@@ -62,6 +70,12 @@ def success(t: dict) -> bool:
     return t.get("class") == "success" or t.get("outcome") == "success"
 
 
+def wholly_out(t: dict) -> bool:
+    """Neither eye of the rest-pose camera shows any of the apple (`rest_visibility`)."""
+    vis = t.get("rest_visibility") or []
+    return not t.get("in_view") and bool(vis) and all(v == "outside" for v in vis)
+
+
 def tally(trials: list[dict]) -> dict:
     def st(ts):
         return [sum(success(t) for t in ts), len(ts)]
@@ -73,6 +87,8 @@ def tally(trials: list[dict]) -> dict:
         "total": st(trials),
         "in_view": st([t for t in trials if t.get("in_view")]),
         "out_of_view": st([t for t in trials if not t.get("in_view")]),
+        "partly_out": st([t for t in trials if not t.get("in_view") and not wholly_out(t)]),
+        "wholly_out": st([t for t in trials if wholly_out(t)]),
         "classes": classes,
         "policy_hashes": sorted({t.get("policy_hash", "") for t in trials}),
         "seeds": sorted({t.get("seed") for t in trials if t.get("seed") is not None}),
@@ -82,6 +98,21 @@ def tally(trials: list[dict]) -> dict:
 def frac(sn) -> str:
     s, n = sn
     return f"{s}/{n} ({100.0 * s / n:.1f} %)" if n else "–"
+
+
+def targets(table: dict) -> list[dict]:
+    """Each of issue #12's targets against each mode's measured row: met or missed."""
+    out = []
+    for row, measure, kind, bound in TARGETS:
+        for mode in MODES:
+            t = table.get(f"{row}/{mode}")
+            if not t or not t[measure][1]:
+                continue
+            s, n = t[measure]
+            rate = s / n
+            out.append({"row": row, "mode": mode, "measure": measure, "kind": kind, "bound": bound,
+                        "measured": [s, n], "met": rate >= bound if kind == "min" else rate <= bound})
+    return out
 
 
 def heatmap(trials: list[dict]) -> dict[tuple[int, int], list[int]]:
@@ -264,6 +295,7 @@ def build(exp: Path) -> dict:
             m = json.loads(mf.read_text())
             report["training"][variant] = {"test": m.get("test", {}), "steps": m.get("args", {}).get("steps"),
                                            "train_seconds": m.get("train_seconds"), "log": m.get("log", [])}
+    report["targets"] = targets(report["table"])
     return report | {"_trials": trials}
 
 
@@ -277,8 +309,9 @@ def write(exp: Path) -> Path:
     lines.append("")
     lines.append("## Table I: successes / trials")
     lines.append("")
-    lines.append("| condition | mode | total | in view | out of view | paper total | paper out of view |")
-    lines.append("|---|---|---|---|---|---|---|")
+    lines.append("| condition | mode | total | in view | out of view | partly out | wholly out | paper total | "
+                 "paper out of view |")
+    lines.append("|---|---|---|---|---|---|---|---|---|")
     for row in ROWS:
         for mode in MODES:
             t = rep["table"].get(f"{row}/{mode}")
@@ -286,9 +319,21 @@ def write(exp: Path) -> Path:
                 continue
             p = PAPER.get(row)
             lines.append(f"| {LABEL[row]} | {mode} | {frac(t['total'])} | {frac(t['in_view'])} | "
-                         f"{frac(t['out_of_view'])} | {frac(p['total']) if p else '–'} | "
+                         f"{frac(t['out_of_view'])} | {frac(t['partly_out'])} | {frac(t['wholly_out'])} | "
+                         f"{frac(p['total']) if p else '–'} | "
                          f"{frac(p['out_of_view']) if p else '–'} |")
     lines.append("")
+    lines.append("Out of view, as the paper defines it: the apple partly or completely outside the view (its "
+                 "Sec. IV), here judged from the rest-pose camera's two eyes; *partly out* and *wholly out* split "
+                 "that column (the paper does not split its 24 out-of-view trials).")
+    lines.append("")
+    if rep["targets"]:
+        lines += ["## Targets (issue #12)", "", "| condition | mode | target | measured | |", "|---|---|---|---|---|"]
+        for g in rep["targets"]:
+            sign = "≥" if g["kind"] == "min" else "≤"
+            lines.append(f"| {LABEL[g['row']]} | {g['mode']} | {MEASURE[g['measure']]} {sign} "
+                         f"{100 * g['bound']:.0f} % | {frac(g['measured'])} | {'met' if g['met'] else 'missed'} |")
+        lines.append("")
     lines.append("## Failure classes (from the simulator's ground truth)")
     lines.append("")
     lines.append("| condition | mode | " + " | ".join(CLASSES) + " |")

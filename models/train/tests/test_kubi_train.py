@@ -598,6 +598,9 @@ class Report(unittest.TestCase):
                         t = {"position": pos, "row": pos // 2, "column": pos % 2, "seed": 1001, "trial": 0,
                              "apple_start": [0.4 + 0.1 * (pos // 2), -0.1 * (pos % 2), 0.755],
                              "in_view": pos >= 2, "outcome": "success" if pos in wins else "failure",
+                             # Grid 0 wholly out of view at rest, 1 partly, 2 and 3 in view.
+                             "rest_visibility": [["outside"] * 2, ["partial", "outside"], ["inside"] * 2,
+                                                 ["inside"] * 2][pos],
                              "class": "success" if pos in wins else "never_reached", "policy_hash": row * 4}
                         f.write(json.dumps(t) + "\n")
                     f.write("{\"torn")
@@ -634,8 +637,18 @@ class Report(unittest.TestCase):
             self.assertEqual(rep["table"]["no_neck/deterministic"]["in_view"], [1, 2])
             self.assertEqual(rep["table"]["no_neck/deterministic"]["classes"]["never_reached"], 3)
             self.assertEqual(rep["heatmaps"]["neck/deterministic"]["1,1"], [0, 1])
+            self.assertEqual(rep["table"]["neck/deterministic"]["wholly_out"], [1, 1])
+            self.assertEqual(rep["table"]["neck/deterministic"]["partly_out"], [1, 1])
+            self.assertEqual(rep["table"]["no_neck/deterministic"]["wholly_out"], [0, 1])
+            # Targets: with neck 3/4 total misses 95 %, 2/2 out of view meets 90 %; without neck
+            # 1/2 in view misses 85 %, 0/2 out of view meets "at most 25 %".
+            met = {(g["row"], g["measure"]): g["met"] for g in rep["targets"]}
+            self.assertEqual(met, {("neck", "total"): False, ("neck", "out_of_view"): True,
+                                   ("no_neck", "in_view"): False, ("no_neck", "out_of_view"): True})
             text = out.read_text()
-            self.assertIn("| with neck | deterministic | 3/4 (75.0 %)", text)
+            self.assertIn("| with neck | deterministic | 3/4 (75.0 %) | 1/2 (50.0 %) | 2/2 (100.0 %) | "
+                          "1/1 (100.0 %) | 1/1 (100.0 %) | 164/176", text)
+            self.assertIn("| without neck | deterministic | out of view ≤ 25 % | 0/2 (0.0 %) | met |", text)
             self.assertIn("| neck | 3 | 3 | 32 |", text)
             for png in ("fig5_heatmaps.png", "training_curves.png", "fig6_gaze_error.png"):
                 self.assertGreater(os.path.getsize(f"{d}/{png}"), 1000, png)
