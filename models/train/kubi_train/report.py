@@ -70,10 +70,15 @@ def success(t: dict) -> bool:
     return t.get("class") == "success" or t.get("outcome") == "success"
 
 
-def wholly_out(t: dict) -> bool:
-    """Neither eye of the rest-pose camera shows any of the apple (`rest_visibility`)."""
+def rest_view(t: dict) -> str | None:
+    """"in", "partly" or "wholly" out of the rest-pose camera's view, from the trial's
+    `rest_visibility` (one entry per eye); None for a trial file that does not record it."""
     vis = t.get("rest_visibility") or []
-    return not t.get("in_view") and bool(vis) and all(v == "outside" for v in vis)
+    if t.get("in_view"):
+        return "in"
+    if not vis:
+        return None
+    return "wholly" if all(v == "outside" for v in vis) else "partly"
 
 
 def tally(trials: list[dict]) -> dict:
@@ -87,8 +92,8 @@ def tally(trials: list[dict]) -> dict:
         "total": st(trials),
         "in_view": st([t for t in trials if t.get("in_view")]),
         "out_of_view": st([t for t in trials if not t.get("in_view")]),
-        "partly_out": st([t for t in trials if not t.get("in_view") and not wholly_out(t)]),
-        "wholly_out": st([t for t in trials if wholly_out(t)]),
+        "partly_out": st([t for t in trials if rest_view(t) == "partly"]),
+        "wholly_out": st([t for t in trials if rest_view(t) == "wholly"]),
         "classes": classes,
         "policy_hashes": sorted({t.get("policy_hash", "") for t in trials}),
         "seeds": sorted({t.get("seed") for t in trials if t.get("seed") is not None}),
