@@ -113,23 +113,16 @@ pub async fn run_policy(a: &DemoArgs) -> Result<PolicyDemoReport> {
     crate::check_seconds("--seconds", a.seconds)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let models = a.models.to_string_lossy().into_owned();
-    // The robot's session on loopback, on a port of the system's choosing (robot.toml's default
-    // listener, 7447, may be taken by a robot or an evaluation already running).
-    let config = a.out.join("policy-robot.toml");
-    std::fs::write(
-        &config,
-        "robot = \"demo\"\n[link]\nlisten = [\"tcp/127.0.0.1:0\"]\n",
-    )
-    .with_context(|| format!("writing {}", config.display()))?;
-    let config = config.to_string_lossy().into_owned();
     let args: RobotPolicyArgs = crate::parse_args(&[
         "--sim",
         "--policy",
         "demo-neck",
         "--models",
         &models,
-        "--config",
-        &config,
+        // Loopback, on a port of the system's choosing (robot.toml's default listener, 7447,
+        // may be taken by a robot or an evaluation already running).
+        "--listen",
+        "tcp/127.0.0.1:0",
     ])?;
     let bench = Bench::open_with(
         &args,

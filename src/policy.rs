@@ -151,6 +151,11 @@ pub struct RobotPolicyArgs {
     /// `--models` serves in-process).
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
+    /// Where the robot's session listens (repeatable), in place of the config's `[link]
+    /// listen` (robot.toml's default: `tcp/127.0.0.1:7447`); `tcp/127.0.0.1:0` takes a port of
+    /// the system's choosing, beside a robot or an evaluation already running.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -553,6 +558,9 @@ impl Bench {
             None => RobotConfig::default(),
         };
         let mut link_cfg = config.link();
+        if !a.listen.is_empty() {
+            link_cfg.listen.clone_from(&a.listen);
+        }
         if !a.connect.is_empty() {
             link_cfg.connect.extend(a.connect.iter().cloned());
         } else if a.models.is_none() && !a.oracle {

@@ -31,15 +31,6 @@ async fn the_committed_with_neck_model_picks_the_apple_in_and_out_of_view() {
         dir.display()
     );
     let dir = dir.to_string_lossy().into_owned();
-    // Loopback on a port of the system's choosing (never the default 7447).
-    let tmp = tempfile::tempdir().unwrap();
-    let config = tmp.path().join("robot.toml");
-    std::fs::write(
-        &config,
-        "robot = \"regression\"\n[link]\nlisten = [\"tcp/127.0.0.1:0\"]\n",
-    )
-    .unwrap();
-    let config = config.to_string_lossy().into_owned();
     // Grid 0 and 3 start wholly out of view at the rest pose, 7 partly (scene::out_of_view), 20
     // in view; each apple at its cell's centre.
     let args: EvalArgs = kubi::parse_args(&[
@@ -60,8 +51,9 @@ async fn the_committed_with_neck_model_picks_the_apple_in_and_out_of_view() {
         "25",
         "--jobs",
         "2",
-        "--config",
-        &config,
+        // Loopback on a port of the system's choosing (never the default 7447).
+        "--listen",
+        "tcp/127.0.0.1:0",
     ])
     .unwrap();
     let report = kubi::eval::eval(&args, &Stop::new(), |_| {}, &mut |t, _| println!("{t:?}"))

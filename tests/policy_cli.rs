@@ -812,3 +812,47 @@ async fn deployed_eval_injects_latency_into_the_served_replies() {
     let e = eval("deterministic", "100").await.unwrap_err();
     assert!(e.to_string().contains("--reply-delay-steps"), "{e}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn listen_replaces_the_configured_listener() {
+    use kubi::policy::{Bench, BenchOptions, Mode, RobotPolicyArgs};
+    let _shared = REAL_TIME.read().await;
+    // A loopback port that is taken: the configuration's listener cannot open there.
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let dir = std::env::temp_dir().join(format!("kubi-listen-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("robot.toml");
+    std::fs::write(
+        &config,
+        format!("robot = \"listen-test\"\n[link]\nlisten = [\"tcp/127.0.0.1:{port}\"]\n"),
+    )
+    .unwrap();
+    let config = config.to_string_lossy().into_owned();
+    let args = |extra: &[&str]| -> RobotPolicyArgs {
+        let mut words = vec![
+            "--sim", "--policy", "oracle", "--oracle", "--config", &config,
+        ];
+        words.extend_from_slice(extra);
+        kubi::parse_args(&words).unwrap()
+    };
+    let options = BenchOptions {
+        mode: Mode::Deterministic,
+        ..BenchOptions::default()
+    };
+    let stop = Stop::new();
+    let refused = Bench::open_with(&args(&[]), &stop, options).await;
+    assert!(refused.is_err(), "the configured port {port} is taken");
+    let bench = Bench::open_with(&args(&["--listen", "tcp/127.0.0.1:0"]), &stop, options)
+        .await
+        .unwrap();
+    let locators = bench.link().locators().await;
+    assert!(!locators.is_empty(), "the session listens somewhere");
+    assert!(
+        locators.iter().all(|l| !l.ends_with(&format!(":{port}"))),
+        "{locators:?} still has the configured port {port}"
+    );
+    bench.close().await.unwrap();
+    drop(taken);
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -151,8 +151,9 @@ pub struct Options {
     pub trials: Option<u32>,
     /// Training steps instead of the profile's.
     pub steps: Option<u32>,
-    /// Conditions to collect, train and evaluate (`neck`, `no_neck`; all when empty). The
-    /// expert's rows are evaluated whichever are named.
+    /// Rows to run (`neck`, `no_neck`, `expert`; all when empty). `neck` and `no_neck` are
+    /// collected, trained and evaluated; `expert` (the scripted expert as an oracle policy,
+    /// the ceiling) is only evaluated.
     pub variants: Vec<String>,
 }
 
@@ -462,7 +463,9 @@ pub fn run(layout: &Layout, kubi: &Path, o: &Options) -> Result<()> {
     }
     if want(o, "eval") {
         for mode in &o.modes {
-            let rows = std::iter::once("expert").chain(variants.iter().map(|(v, _, _)| *v));
+            let rows = std::iter::once("expert")
+                .filter(|v| named(v))
+                .chain(variants.iter().map(|(v, _, _)| *v));
             for row in rows {
                 let mut cmd = Command::new(kubi);
                 cmd.args(["eval", "--sim", "--mode", mode])

@@ -123,9 +123,11 @@ enum Cmd {
         /// model from a few episodes is not the experiment).
         #[arg(long)]
         episodes: Option<usize>,
-        /// Only these conditions (comma-separated: neck, no_neck; default both), e.g. one a
-        /// session where the machine has time for one collection and training.
-        #[arg(long, value_delimiter = ',', value_parser = ["neck", "no_neck"])]
+        /// Only these rows (comma-separated: neck, no_neck, expert; default all three), e.g.
+        /// one a session where the machine has time for one collection and training, or one
+        /// model's deployed-mode row (75 min here) without the expert's. Collection and
+        /// training concern neck and no_neck; the scripted expert is only evaluated.
+        #[arg(long, value_delimiter = ',', value_parser = ["neck", "no_neck", "expert"])]
         variants: Vec<String>,
     },
     /// Setup (plus libturbojpeg), then cargo bench -p kubi-protocol --features bench-turbojpeg.
