@@ -1,5 +1,5 @@
-//! Simulated robot timings on this machine: physics step, stereo render at several sizes, and
-//! the agent's 125 Hz loop period in paced mode.
+//! Simulated robot timings on this machine: physics step, stereo render at several sizes, two
+//! cameras rendering from two threads at once, and the agent's 125 Hz loop period in paced mode.
 //!
 //! Run: `cargo bench -p kubi-robot --bench sim` (prints a table).
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
@@ -50,8 +50,57 @@ fn main() {
         let (p50, p99) = p50_p99(t_ms);
         println!("| stereo capture {w}×{h} (2 eyes) | {p50:.1} | {p99:.1} |");
     }
+    threads_sharing_gl(&sim);
     drop(sim);
     loop_jitter(320, 180);
+}
+
+/// Stereo captures at the cpu profile's 448×252 from one camera, then from two cameras on two
+/// threads at once (as `kubi eval --jobs 2` runs them): per-capture p50/p99 and the captures
+/// per second of all threads together. Every camera of a process serialises its GL work
+/// (`sim::camera`'s lock, against Mesa 22.3's llvmpipe use-after-free), so two threads gain
+/// only what the physics copy and forward kinematics outside the lock allow.
+fn threads_sharing_gl(sim: &Sim) {
+    const SECONDS: f64 = 5.0;
+    let run = |threads: usize| {
+        let start = std::sync::Barrier::new(threads);
+        let per_thread: Vec<Vec<f64>> = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..threads)
+                .map(|_| {
+                    let sim = sim.clone();
+                    let start = &start;
+                    s.spawn(move || {
+                        let cfg = SimCameraConfig {
+                            width: 448,
+                            height: 252,
+                        };
+                        let mut cam = SimCamera::new(&sim, cfg).unwrap();
+                        cam.capture().unwrap(); // warm-up
+                        start.wait();
+                        let begin = Instant::now();
+                        let mut t_ms = Vec::new();
+                        while begin.elapsed().as_secs_f64() < SECONDS {
+                            let t = Instant::now();
+                            cam.capture().unwrap();
+                            t_ms.push(t.elapsed().as_secs_f64() * 1e3);
+                        }
+                        t_ms
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        let rate = per_thread.iter().map(Vec::len).sum::<usize>() as f64 / SECONDS;
+        let (p50, p99) = p50_p99(per_thread.concat());
+        println!(
+            "| stereo capture 448×252, {threads} camera(s) on {threads} thread(s) at once: \
+             {rate:.1} captures/s in all | {p50:.1} | {p99:.1} |"
+        );
+        rate
+    };
+    let one = run(1);
+    let two = run(2);
+    println!("(two threads: {:.2}× one thread's captures per second)", two / one);
 }
 
 /// The agent paced at 125 Hz on a loopback link with the camera at 30 Hz: the period between

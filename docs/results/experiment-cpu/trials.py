@@ -1,5 +1,5 @@
 """Shared by the session scripts beside it (s14-table1-k6.py, s15-deployed.py, s17-lockstep.py,
-s18-lockstep-6000.py): reading a
+s18-lockstep-6000.py, s19-*.py, s20-deployed.py): reading a
 committed per-trial file (one JSON line per `kubi eval` trial, docs/evaluation.md) and
 counting successes."""
 
@@ -88,3 +88,47 @@ def compare(label, new_file, old_label, old_file):
             if k in old and (old[k]["class"] == "success") != (new[k]["class"] == "success")]
     print(f"  trials that differ (placement, {old_label}, {label}): {diff}")
     print(f"  binaries: {dict(Counter(new[k]['software'] for k in keys))}\n")
+
+
+def partly_out(t):
+    """Out of view at rest, but some eye sees part of the apple."""
+    return not t["in_view"] and not wholly_out(t)
+
+
+def deployed_vs_deterministic(label, det_file, dep_file):
+    """Print a model's deployed-mode trials (real time) against its deterministic ones on the
+    same placements: Table I's cells for both, the real-time figures of the deployed run, and
+    the trials whose outcome changed."""
+    det, dep = load(det_file), load(dep_file)
+    keys = sorted(k for k in dep if k in det)
+    print(f"{label}: {len(dep)} deployed trials, {len(keys)} with a deterministic twin (of 176)")
+    print("| mode | all | in view | out of view | partly out | wholly out | failures | model |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, ts in [("deterministic", [det[k] for k in keys]),
+                     ("deployed (real time)", [dep[k] for k in keys])]:
+        c = table1_cells(ts)
+        po = rate(ts, partly_out)
+        print(f"| {name} | {c['all']} | {c['in_view']} | {c['out_of_view']} | {po[0]}/{po[1]} | "
+              f"{c['wholly_out']} | {c['failures']} | {c['models']} |")
+    d = [dep[k] for k in keys]
+    if not d:
+        return
+    c = lambda k: [t["counters"].get(k, 0) for t in d]
+    answered = [r / max(f, 1) for r, f in zip(c("policy_replies"), c("policy_steps"))]
+    print(
+        f"deployed, over its trials: control overruns total {sum(c('overruns'))} "
+        f"(max {max(c('overruns'))} in a trial); gaps {sum(c('policy_gaps'))}; "
+        f"stalls {sum(c('policy_stalls'))}; query errors {sum(c('policy_errors'))}; "
+        f"uncovered after the first chunk {sum(c('policy_uncovered')) - sum(c('policy_waiting'))}; "
+        f"replies per policy step median {statistics.median(answered):.2f} "
+        f"(min {min(answered):.2f}); camera frames per trial median "
+        f"{statistics.median(c('frames_published'))}; "
+        f"binaries {dict(Counter(t['software'] for t in d))}")
+    up = [k for k in keys if dep[k]["class"] == "success" and det[k]["class"] != "success"]
+    down = [(k, dep[k]["class"]) for k in keys
+            if dep[k]["class"] != "success" and det[k]["class"] == "success"]
+    both = [(k, det[k]["class"], dep[k]["class"]) for k in keys
+            if dep[k]["class"] != "success" and det[k]["class"] != "success"]
+    print(f"  succeed only deployed (grid, seed, trial): {up}")
+    print(f"  succeed only deterministic: {down}")
+    print(f"  fail in both (deterministic class, deployed class): {both}\n")

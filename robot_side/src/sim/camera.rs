@@ -3,7 +3,7 @@
 
 use std::mem::ManuallyDrop;
 use std::ops::{Deref, DerefMut};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 
 use kubi_protocol::camera::Intrinsics;
 use kubi_protocol::geometry::STEREO_BASELINE_M;
@@ -29,6 +29,26 @@ impl Default for SimCameraConfig {
             height: kubi_protocol::geometry::CAMERA_HEIGHT,
         }
     }
+}
+
+/// Held by every sim camera for each stretch of GL work: its renderer's creation, each stereo
+/// capture (both eyes' render and read-back) and its renderer's destruction, so that no two
+/// threads of this process are inside GL calls at once.
+///
+/// Why: Mesa 22.2–23.1.5's llvmpipe (Debian 12 ships 22.3.6) reads the scenes of *every*
+/// context of its screen without their locks whenever one context maps or reads back a resource
+/// (`llvmpipe_flush_resource` → `lp_setup_is_resource_referenced` →
+/// `lp_scene_is_resource_referenced`), while the other contexts' own GL calls add to those
+/// scenes' resource lists and free them. Two simulators' cameras in one process (`kubi eval
+/// --jobs 2`, `kubi collect` beside it) then crash now and then with a general protection
+/// fault in `swrast_dri.so` (twice in session 19's 2-job evaluation, docs/experiment.md). Mesa
+/// fixed it in 87ec9456bed3 ("llvmpipe: fix UAF in lp_scene_is_resource_referenced", 23.1.6).
+/// llvmpipe's rasterizer threads never touch those lists, so serialising the application
+/// threads' GL calls is enough; each render still uses all cores.
+static GL_WORK: Mutex<()> = Mutex::new(());
+
+fn gl_work() -> MutexGuard<'static, ()> {
+    GL_WORK.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 /// Renders the scene's stereo cameras. Create it on the thread that will use it.
@@ -59,6 +79,7 @@ impl SimCamera {
                 ),
             ));
         }
+        let gl = gl_work();
         let renderer = MjRenderer::builder()
             .width(cfg.width)
             .height(cfg.height)
@@ -67,6 +88,7 @@ impl SimCamera {
             .camera(MjvCamera::new_fixed(ids.cam[0]))
             .build(&model)
             .map_err(|e| HwError::new("sim camera", format!("EGL renderer: {e:?}")))?;
+        drop(gl);
         let data = MjData::new(model);
         Ok(SimCamera {
             world,
@@ -83,6 +105,7 @@ impl SimCamera {
         Intrinsics::zed_mini(self.cfg.width, self.cfg.height)
     }
 
+    /// Render one eye and read it back; the caller holds [`gl_work`].
     fn render_eye(&mut self, eye: usize) -> Result<RgbImage, HwError> {
         let err = |e| HwError::new("sim camera", format!("render: {e:?}"));
         self.renderer
@@ -129,6 +152,7 @@ impl DerefMut for ReleasingRenderer {
 impl Drop for ReleasingRenderer {
     #[allow(unsafe_code)]
     fn drop(&mut self) {
+        let _gl = gl_work();
         // SAFETY: the renderer is dropped exactly once, here, and never used after.
         unsafe { ManuallyDrop::drop(&mut self.0) };
         if !release_egl_thread() {
@@ -177,8 +201,10 @@ impl StereoCamera for SimCamera {
         self.data.forward();
         let q = self.data.qpos();
         let neck = NeckPose::new(q[self.ids.neck_qpos[0]], q[self.ids.neck_qpos[1]]);
-        let left = self.render_eye(0)?;
-        let right = self.render_eye(1)?;
+        let (left, right) = {
+            let _gl = gl_work();
+            (self.render_eye(0)?, self.render_eye(1)?)
+        };
         Ok(StereoImage {
             left,
             right,
