@@ -46,6 +46,9 @@ TARGETS = (
     ("no_neck", "in_view", "min", 0.85),
     ("no_neck", "out_of_view", "max", 0.25),
 )
+#: Trials in a whole row (44 positions × 2 seeds × 2 trials); a target judged on fewer is said
+#: to be so.
+PROTOCOL_TRIALS = 176
 MEASURE = {"total": "total", "in_view": "in view", "out_of_view": "out of view"}
 CLASSES = ("success", "safety_hold", "never_reached", "grasp_missed", "dropped", "off_plate", "timeout")
 
@@ -106,7 +109,8 @@ def frac(sn) -> str:
 
 
 def targets(table: dict) -> list[dict]:
-    """Each of issue #12's targets against each mode's measured row: met or missed."""
+    """Each of issue #12's targets against each mode's measured row: met or missed, and on how
+    many of the protocol's trials (`whole`: all of them; a row still running is judged so far)."""
     out = []
     for row, measure, kind, bound in TARGETS:
         for mode in MODES:
@@ -116,7 +120,8 @@ def targets(table: dict) -> list[dict]:
             s, n = t[measure]
             rate = s / n
             out.append({"row": row, "mode": mode, "measure": measure, "kind": kind, "bound": bound,
-                        "measured": [s, n], "met": rate >= bound if kind == "min" else rate <= bound})
+                        "measured": [s, n], "met": rate >= bound if kind == "min" else rate <= bound,
+                        "trials": t["total"][1], "whole": t["total"][1] >= PROTOCOL_TRIALS})
     return out
 
 
@@ -336,8 +341,11 @@ def write(exp: Path) -> Path:
         lines += ["## Targets (issue #12)", "", "| condition | mode | target | measured | |", "|---|---|---|---|---|"]
         for g in rep["targets"]:
             sign = "≥" if g["kind"] == "min" else "≤"
+            verdict = "met" if g["met"] else "missed"
+            if not g["whole"]:
+                verdict += f", on {g['trials']} of {PROTOCOL_TRIALS} trials so far"
             lines.append(f"| {LABEL[g['row']]} | {g['mode']} | {MEASURE[g['measure']]} {sign} "
-                         f"{100 * g['bound']:.0f} % | {frac(g['measured'])} | {'met' if g['met'] else 'missed'} |")
+                         f"{100 * g['bound']:.0f} % | {frac(g['measured'])} | {verdict} |")
         lines.append("")
     lines.append("## Failure classes (from the simulator's ground truth)")
     lines.append("")

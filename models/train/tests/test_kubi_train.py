@@ -648,7 +648,10 @@ class Report(unittest.TestCase):
             text = out.read_text()
             self.assertIn("| with neck | deterministic | 3/4 (75.0 %) | 1/2 (50.0 %) | 2/2 (100.0 %) | "
                           "1/1 (100.0 %) | 1/1 (100.0 %) | 164/176", text)
-            self.assertIn("| without neck | deterministic | out of view ≤ 25 % | 0/2 (0.0 %) | met |", text)
+            self.assertEqual({g["trials"] for g in rep["targets"]}, {4})
+            self.assertFalse(any(g["whole"] for g in rep["targets"]))
+            self.assertIn("| without neck | deterministic | out of view ≤ 25 % | 0/2 (0.0 %) | "
+                          "met, on 4 of 176 trials so far |", text)
             self.assertIn("| neck | 3 | 3 | 32 |", text)
             for png in ("fig5_heatmaps.png", "training_curves.png", "fig6_gaze_error.png"):
                 self.assertGreater(os.path.getsize(f"{d}/{png}"), 1000, png)
