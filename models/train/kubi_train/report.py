@@ -103,6 +103,29 @@ def tally(trials: list[dict]) -> dict:
     }
 
 
+def real_time(trials: list[dict]) -> dict | None:
+    """The deployed mode's real-time figures over `trials` (from each trial's `counters`): how
+    many camera frames the robot published and what share of its policy steps got a reply. A
+    deployed row's outcome depends on them (a busier machine answers fewer observations), so
+    they are reported beside it. None when no trial has counters."""
+    cs = [t["counters"] for t in trials if t.get("counters")]
+    if not cs:
+        return None
+    answered = [c.get("policy_replies", 0) / max(c.get("policy_steps", 0), 1) for c in cs]
+    frames = [c.get("frames_published", 0) for c in cs]
+    return {
+        "trials": len(cs),
+        "replies_per_step_median": float(np.median(answered)),
+        "replies_per_step_min": float(min(answered)),
+        "frames_per_trial_median": float(np.median(frames)),
+        "frames_per_trial_min": int(min(frames)),
+        "overruns": int(sum(c.get("overruns", 0) for c in cs)),
+        "stalls": int(sum(c.get("policy_stalls", 0) for c in cs)),
+        "gaps": int(sum(c.get("policy_gaps", 0) for c in cs)),
+        "query_errors": int(sum(c.get("policy_errors", 0) for c in cs)),
+    }
+
+
 def frac(sn) -> str:
     s, n = sn
     return f"{s}/{n} ({100.0 * s / n:.1f} %)" if n else "–"
@@ -289,6 +312,8 @@ def build(exp: Path) -> dict:
             if ts:
                 trials[(row, mode)] = ts
                 report["table"][f"{row}/{mode}"] = tally(ts)
+                if mode == "deployed" and (rt := real_time(ts)):
+                    report.setdefault("real_time", {})[f"{row}/{mode}"] = rt
                 report["heatmaps"][f"{row}/{mode}"] = {f"{r},{c}": v for (r, c), v in sorted(heatmap(ts).items())}
             g = read_jsonl(exp / "eval" / row / mode / "gaze.jsonl")
             if g:
@@ -347,6 +372,20 @@ def write(exp: Path) -> Path:
             lines.append(f"| {LABEL[g['row']]} | {g['mode']} | {MEASURE[g['measure']]} {sign} "
                          f"{100 * g['bound']:.0f} % | {frac(g['measured'])} | {verdict} |")
         lines.append("")
+    if rep.get("real_time"):
+        lines += ["## The deployed mode in real time", "",
+                  "| condition | trials | replies per policy step, median (min) | camera frames per trial, "
+                  "median (min) | control overruns | stalls | gaps | query errors |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for key, rt in rep["real_time"].items():
+            row, _ = key.split("/")
+            lines.append(f"| {LABEL[row]} | {rt['trials']} | {rt['replies_per_step_median']:.2f} "
+                         f"({rt['replies_per_step_min']:.2f}) | {rt['frames_per_trial_median']:.0f} "
+                         f"({rt['frames_per_trial_min']}) | {rt['overruns']} | {rt['stalls']} | {rt['gaps']} | "
+                         f"{rt['query_errors']} |")
+        lines += ["", "The camera runs at 30 Hz when the machine keeps up (750 frames in a 25 s trial); a reply "
+                  "per policy step of 1 means every frame was answered. Both fall when the machine is busy, "
+                  "and the deployed rows' outcomes with them: compare deployed rows only at similar figures.", ""]
     lines.append("## Failure classes (from the simulator's ground truth)")
     lines.append("")
     lines.append("| condition | mode | " + " | ".join(CLASSES) + " |")

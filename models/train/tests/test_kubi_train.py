@@ -653,8 +653,35 @@ class Report(unittest.TestCase):
             self.assertIn("| without neck | deterministic | out of view ≤ 25 % | 0/2 (0.0 %) | "
                           "met, on 4 of 176 trials so far |", text)
             self.assertIn("| neck | 3 | 3 | 32 |", text)
+            # No deployed row, so no real-time table.
+            self.assertNotIn("real_time", rep)
+            self.assertNotIn("The deployed mode in real time", text)
             for png in ("fig5_heatmaps.png", "training_curves.png", "fig6_gaze_error.png"):
                 self.assertGreater(os.path.getsize(f"{d}/{png}"), 1000, png)
+
+
+    def test_a_deployed_row_reports_its_real_time_figures(self):
+        import os
+        from kubi_train import report
+        with tempfile.TemporaryDirectory() as d:
+            os.makedirs(f"{d}/eval/neck/deployed")
+            with open(f"{d}/eval/neck/deployed/trials.jsonl", "w") as f:
+                for pos, (replies, frames) in enumerate(((600, 750), (150, 500), (300, 600))):
+                    f.write(json.dumps({
+                        "position": pos, "row": 0, "column": pos, "seed": 1001, "trial": 0, "in_view": True,
+                        "rest_visibility": ["inside"] * 2, "class": "success", "policy_hash": "h",
+                        "apple_start": [0.5, -0.1 * pos, 0.755],
+                        "counters": {"policy_replies": replies, "policy_steps": 750, "frames_published": frames,
+                                     "overruns": pos, "policy_stalls": 0, "policy_gaps": 1, "policy_errors": 0},
+                    }) + "\n")
+            text = report.write(__import__("pathlib").Path(d)).read_text()
+            rt = json.loads(open(f"{d}/report.json").read())["real_time"]["neck/deployed"]
+            self.assertEqual(rt["trials"], 3)
+            self.assertAlmostEqual(rt["replies_per_step_median"], 0.4)
+            self.assertAlmostEqual(rt["replies_per_step_min"], 0.2)
+            self.assertEqual((rt["frames_per_trial_median"], rt["frames_per_trial_min"]), (600, 500))
+            self.assertEqual((rt["overruns"], rt["gaps"]), (3, 3))
+            self.assertIn("| with neck | 3 | 0.40 (0.20) | 600 (500) | 3 | 0 | 3 | 0 |", text)
 
 
 class WarmStart(unittest.TestCase):
