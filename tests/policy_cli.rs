@@ -820,9 +820,8 @@ async fn listen_replaces_the_configured_listener() {
     // A loopback port that is taken: the configuration's listener cannot open there.
     let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let port = taken.local_addr().unwrap().port();
-    let dir = std::env::temp_dir().join(format!("kubi-listen-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let config = dir.join("robot.toml");
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("robot.toml");
     std::fs::write(
         &config,
         format!("robot = \"listen-test\"\n[link]\nlisten = [\"tcp/127.0.0.1:{port}\"]\n"),
@@ -842,7 +841,8 @@ async fn listen_replaces_the_configured_listener() {
     };
     let stop = Stop::new();
     let refused = Bench::open_with(&args(&[]), &stop, options).await;
-    assert!(refused.is_err(), "the configured port {port} is taken");
+    let why = format!("{:#}", refused.expect_err("the configured port is taken"));
+    assert!(why.contains("opening the Zenoh session"), "{why}");
     let bench = Bench::open_with(&args(&["--listen", "tcp/127.0.0.1:0"]), &stop, options)
         .await
         .unwrap();
@@ -854,5 +854,4 @@ async fn listen_replaces_the_configured_listener() {
     );
     bench.close().await.unwrap();
     drop(taken);
-    std::fs::remove_dir_all(&dir).ok();
 }

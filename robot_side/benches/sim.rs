@@ -100,7 +100,10 @@ fn threads_sharing_gl(sim: &Sim) {
     };
     let one = run(1);
     let two = run(2);
-    println!("(two threads: {:.2}× one thread's captures per second)", two / one);
+    println!(
+        "(two threads: {:.2}× one thread's captures per second)",
+        two / one
+    );
 }
 
 /// The agent paced at 125 Hz on a loopback link with the camera at 30 Hz: the period between

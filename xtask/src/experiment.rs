@@ -305,7 +305,11 @@ pub fn run(layout: &Layout, kubi: &Path, o: &Options) -> Result<()> {
         o.profile.name,
         o.profile.width,
         o.profile.height,
-        episodes.join(", "),
+        if episodes.is_empty() {
+            "none (the expert's row only)".to_owned()
+        } else {
+            episodes.join(", ")
+        },
         o.steps.unwrap_or(o.profile.steps),
         o.out.display()
     );
@@ -331,9 +335,9 @@ pub fn run(layout: &Layout, kubi: &Path, o: &Options) -> Result<()> {
         Ok(())
     };
     // An evaluation that a signal killed is run again (it resumes from its trials.jsonl): Mesa's
-    // llvmpipe has crashed in a simulator's camera thread about once in a few hundred trials
-    // with two simulators at once (docs/evaluation.md, "A known crash"). A plain failure is not
-    // retried.
+    // llvmpipe crashed in a simulator's camera thread about once in a few hundred trials with
+    // two simulators at once until session 20's lock (docs/evaluation.md, "A known crash");
+    // kept for whatever else kills one. A plain failure is not retried.
     let eval_stage = |name: &str, mut cmd: Command| -> Result<()> {
         use std::os::unix::process::ExitStatusExt;
         layout.apply(&mut cmd);

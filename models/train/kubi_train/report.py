@@ -368,7 +368,7 @@ def write(exp: Path) -> Path:
             sign = "≥" if g["kind"] == "min" else "≤"
             verdict = "met" if g["met"] else "missed"
             if not g["whole"]:
-                verdict += f", on {g['trials']} of {PROTOCOL_TRIALS} trials so far"
+                verdict += f", on {g['trials']} of the protocol's {PROTOCOL_TRIALS} trials"
             lines.append(f"| {LABEL[g['row']]} | {g['mode']} | {MEASURE[g['measure']]} {sign} "
                          f"{100 * g['bound']:.0f} % | {frac(g['measured'])} | {verdict} |")
         lines.append("")

@@ -651,7 +651,7 @@ class Report(unittest.TestCase):
             self.assertEqual({g["trials"] for g in rep["targets"]}, {4})
             self.assertFalse(any(g["whole"] for g in rep["targets"]))
             self.assertIn("| without neck | deterministic | out of view ≤ 25 % | 0/2 (0.0 %) | "
-                          "met, on 4 of 176 trials so far |", text)
+                          "met, on 4 of the protocol's 176 trials |", text)
             self.assertIn("| neck | 3 | 3 | 32 |", text)
             # No deployed row, so no real-time table.
             self.assertNotIn("real_time", rep)
