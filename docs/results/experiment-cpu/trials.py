@@ -17,6 +17,12 @@ def load(name):
         return {(t["position"], t["seed"], t["trial"]): t for t in map(json.loads, filter(str.strip, f))}
 
 
+def load_list(name):
+    """The trials of file `name` beside this script, in the order they were written."""
+    with open(os.path.join(HERE, name)) as f:
+        return [json.loads(l) for l in f if l.strip()]
+
+
 def rate(trials, pick=lambda t: True):
     """(successes, trials) among the trials `pick` selects."""
     sel = [t for t in trials if pick(t)]
@@ -124,6 +130,21 @@ def deployed_vs_deterministic(label, det_file, dep_file):
         f"(min {min(answered):.2f}); camera frames per trial median "
         f"{statistics.median(c('frames_published'))}; "
         f"binaries {dict(Counter(t['software'] for t in d))}")
+    rr = lambda t: t["counters"].get("policy_replies", 0) / max(t["counters"].get("policy_steps", 0), 1)
+    for seed, trial in sorted({k[1:] for k in keys}):
+        p = [dep[k] for k in keys if k[1:] == (seed, trial)]
+        print(f"  pass seed {seed} trial {trial}: {rate(p)[0]}/{len(p)}, replies per step median "
+              f"{statistics.median(map(rr, p)):.2f}")
+    # In the order they ran (the file's order), 11 trials a block: how the machine's speed moved.
+    order = [t for t in load_list(dep_file) if (t["position"], t["seed"], t["trial"]) in det]
+    blocks = [f"{statistics.median(map(rr, order[i:i + 11])):.2f}" for i in range(0, len(order), 11)]
+    print(f"  replies per step, median per 11 trials in run order: {', '.join(blocks)}")
+    lost = [t for t in order if t["in_view"] and t["class"] != "success"
+            and det[(t["position"], t["seed"], t["trial"])]["class"] == "success"]
+    won = [t for t in order if t["in_view"] and t["class"] == "success"]
+    if lost and won:
+        print(f"  in view, lost only in real time: {len(lost)} trials at a median {statistics.median(map(rr, lost)):.2f} "
+              f"replies per step; successes: {len(won)} at {statistics.median(map(rr, won)):.2f}")
     up = [k for k in keys if dep[k]["class"] == "success" and det[k]["class"] != "success"]
     down = [(k, dep[k]["class"]) for k in keys
             if dep[k]["class"] != "success" and det[k]["class"] == "success"]
